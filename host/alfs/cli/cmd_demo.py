@@ -10,6 +10,8 @@ accounting of every sample and command (docs/session.md, "The demo").
 import logging
 import sys
 
+from alfs.cli.options import fraction, non_negative_int, positive_float
+
 log = logging.getLogger(__name__)
 
 
@@ -40,18 +42,24 @@ def register(subparsers):
     p = subparsers.add_parser(
         "demo", help="the live FES session with every device simulated: live view, recording, report",
         description=__doc__.splitlines()[0])
-    p.add_argument("--duration-s", type=float, default=20.0, help="how long the armed session runs (default 20 s)")
+    p.add_argument("--duration-s", type=positive_float, default=20.0, help="how long the armed session runs (default 20 s)")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="where to write session.h5 and the report (default out/demo/<date-time>/)")
     p.add_argument("--plain", action="store_true", help="plain periodic lines even on a terminal")
-    p.add_argument("--seed", type=int, default=1, help="simulators' noise and cadence seed")
-    p.add_argument("--voluntary-fraction", type=float, default=0.4,
+    p.add_argument("--seed", type=non_negative_int, default=1, help="simulators' noise and cadence seed")
+    p.add_argument("--voluntary-fraction", type=fraction, default=0.4,
                    help="the simulated person's own activation, as a fraction of the required one (default 0.4)")
     p.add_argument("--fusion", choices=("assist_as_needed", "full"), default=None,
                    help="override the demo session file's fusion")
     p.add_argument("--no-report", action="store_true", help="skip the report (markdown + PNG)")
     p.add_argument("--calibration", default=None, metavar="FILE",
                    help="convert the simulated board's counts with this calibration record instead of the demo's")
+    p.add_argument("--lsl-out", action="store_true",
+                   help="also publish forces, phase and governed intensities as LSL outlets (loopback config "
+                        "unless LSLAPICFG is set)")
+    p.add_argument("--mvc-step", action="store_true",
+                   help="start with an MVC step: the simulated person contracts each muscle maximally in turn "
+                        "(amplifier activation 1), and the EMG is normalised by the levels found")
     p.set_defaults(func=run)
 
 
@@ -73,7 +81,7 @@ def run(args, stream=None):
         res = run_demo(args.duration_s, args.out, True if args.plain else None, args.seed,
                        args.voluntary_fraction, stream, keys, fusion=args.fusion, report=not args.no_report,
                        changes={("sensor", "calibration"): str(Path(args.calibration).resolve())}
-                       if args.calibration else None)
+                       if args.calibration else None, lsl_out=args.lsl_out, mvc_step=args.mvc_step)
     acc, paths = res.accounting, res.paths
     from alfs.session.summary import device_lines, summary_lines
     stream.write("\n".join(summary_lines(paths["recording"]) + device_lines(paths["recording"])) + "\n")

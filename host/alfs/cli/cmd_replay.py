@@ -6,14 +6,16 @@ and channel. Researchers tune the controller this way without a participant (doc
 """
 import sys
 
+from alfs.cli.options import non_negative_float
+
 
 def register(subparsers):
     p = subparsers.add_parser("replay", help="run a session recording through the pipeline again, with other "
                                              "settings if asked", description=__doc__.splitlines()[0])
     p.add_argument("recording", metavar="SESSION.h5")
     p.add_argument("--fusion", choices=("assist_as_needed", "full"), default=None)
-    p.add_argument("--lead-ms", type=float, default=None)
-    p.add_argument("--assist-gain", type=float, default=None)
+    p.add_argument("--lead-ms", type=non_negative_float, default=None)
+    p.add_argument("--assist-gain", type=non_negative_float, default=None)
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="any session-file setting, e.g. --set phase.min_confidence=0.7 (repeatable)")
     p.set_defaults(func=run)

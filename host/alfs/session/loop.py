@@ -37,10 +37,12 @@ from alfs.session.faults import NO_FAULTS, FaultInjector, InjectedFault
 
 log = logging.getLogger(__name__)
 
-#: EMG source conditions (alfs.emg.health.CONDITION_KINDS) after which the stream cannot be trusted: with
-#: fusion assist_as_needed they are a stale_emg fault (stale and flat go through the pipeline's own checks,
-#: which replay reproduces).
-EMG_FAULT_CONDITIONS = ("lost", "source_changed", "impostor", "clock_reset", "overflow")
+#: EMG source conditions (alfs.emg.health.CONDITION_KINDS) after which the stream cannot be trusted, and the
+#: fault each one is with fusion assist_as_needed (stale and flat go through the pipeline's own checks, which
+#: replay reproduces).
+EMG_FAULT_CONDITIONS = {"lost": "emg_lost", "source_changed": "emg_source_changed",
+                        "impostor": "emg_source_changed", "clock_reset": "emg_source_changed",
+                        "overflow": "emg_overflow"}
 
 
 @dataclass
@@ -75,16 +77,19 @@ class SessionLoop:
         Host monotonic time, s.
     tap : alfs.session.stim_tap.AckTap or None
         The tap on the governor's driver: every write and its ack is recorded from it.
+    outlets : alfs.recording.lsl_out.SessionOutlets or None
+        ``--lsl-out``: each recorded force row, tick and command is also pushed, stamped with its recorded time.
     """
 
     def __init__(self, pipeline, link, sink, governor=None, emg=None,
                  frequency_hz: float = 0.0, injector: FaultInjector = NO_FAULTS, clock=time.monotonic,
-                 wait_s: float = 0.01, tap=None):
+                 wait_s: float = 0.01, tap=None, outlets=None):
         self.pipeline = pipeline
         self.link = link
         self.sink = sink
         self.governor = governor
         self.tap = tap
+        self.outlets = outlets
         self.emg = emg
         self.frequency_hz = float(frequency_hz)
         self.injector = injector
@@ -111,6 +116,8 @@ class SessionLoop:
         self.on_frame = None                  # optional callable(rx) for tests/benches (in the loop thread)
         self.raising = False                  # inside Governor.fault called by this loop
         self.ending = False                   # the session is ending: inputs stop on purpose (no stale faults)
+        self.emg_tap = None                   # a list: every EMG chunk (samples V, t_host_s) is appended (MVC step)
+        self._pending_mvc = None              # MVC levels to apply from the next batch on (`set_mvc_levels`)
 
     def set_first_frame_index(self, n: int) -> None:
         """Frames already recorded before the loop (the startup checks'): the loop's first is number `n`."""
@@ -180,6 +187,9 @@ class SessionLoop:
             x32 = np.asarray(ch.samples_v, dtype=np.float32)   # what the recording stores; the pipeline uses it
             self.sink.emg(x32, ch.lsl_time_s, ch.t_host_s, ch.rx_host_s, ch.clock_offset_s)
             self._pending.append((x32.astype(np.float64), np.asarray(ch.t_host_s, float), ch.rx_host_s))
+            tap = self.emg_tap
+            if tap is not None:
+                tap.append((self._pending[-1][0], self._pending[-1][1]))
             self._pending_n += len(x32)
             self._emg_chunk_index += 1
             self.stats.emg_chunks += 1
@@ -189,11 +199,15 @@ class SessionLoop:
         if self._pending_n >= self.emg_batch_samples:
             batch, self._pending, self._pending_n = self._pending, [], 0
             first = self._emg_chunk_index - len(batch)
+            mvc, self._pending_mvc = self._pending_mvc, None
+            if mvc is not None:              # from this batch on (recorded: replay applies them here too)
+                self.pipeline.set_mvc_levels(mvc)
+                self.sink.mvc_levels(first, mvc)
             self.sink.emg_batch(first, len(batch))
             try:
                 self.sink.envelope(self.pipeline.on_emg_batch(batch, self._pulses))
             except Exception as exc:
-                self._fault("stale_emg", f"EMG chunk unusable: {exc}", self.clock(), "emg")
+                self._fault("emg_invalid", f"EMG chunk unusable: {exc}", self.clock(), "emg")
 
     def _emg_conditions(self, now):
         """The EMG source's condition changes: recorded; those that make the stream untrustworthy fault."""
@@ -203,7 +217,7 @@ class SessionLoop:
             self._event("condition", f"emg_{c.kind}" + ("" if c.active else "_end"), c.message, "emg", c.t_host_s)
             if c.active and c.kind in EMG_FAULT_CONDITIONS and self.pipeline.fusion == "assist_as_needed" \
                     and not self.ending:
-                self._fault("stale_emg", c.message, now, "emg")
+                self._fault(EMG_FAULT_CONDITIONS[c.kind], c.message, now, "emg")
 
     def _frame(self, rx):
         f = rx.frame
@@ -235,6 +249,8 @@ class SessionLoop:
         except Exception as exc:
             self._fault("recorder_error", f"the tick could not be queued for recording ({type(exc).__name__}: "
                                           f"{exc})", now, "recorder")
+        if self.outlets is not None:
+            self._publish_tick(d)
         if d.fault_kind:
             self._fault(d.fault_kind, d.fault_message, now, "pipeline")
         if self.governor is not None:
@@ -255,11 +271,25 @@ class SessionLoop:
         self.last_command = cmd
         self.stats.commands += 1
         self.sink.command(d.tick, cmd)
+        if self.outlets is not None:
+            try:
+                self.outlets.intensities(cmd.t_gov_s, [s.current_ma for s in cmd.governed])
+            except Exception:            # an outlet is a copy for LabRecorder: the recording has it all
+                log.exception("LSL outlet push failed")
         if cmd.fault is not None:
             self._event("fault", cmd.fault.kind.value, cmd.fault.message, "governor", now)
         if cmd.state.value == "armed":
             self._recent_cmds.append((cmd.t_gov_s, d.tick, tuple(cmd.governed)))
         self._poll_ack(now)
+
+    def _publish_tick(self, d):
+        """The tick's rows of forces/samples and pipeline/ticks, on the LSL outlets, at their recorded times."""
+        try:
+            if math.isfinite(d.tangential_raw_n):
+                self.outlets.forces(d.t_host_s, d.tangential_raw_n, d.radial_raw_n, d.moment_nm)
+            self.outlets.phase(d.t_decision_s, d.phase_pct, d.confidence)
+        except Exception:                # an outlet is a copy for LabRecorder: the recording has it all
+            log.exception("LSL outlet push failed")
 
     def _poll_ack(self, now):
         """Record every write the governor's writer made since the last call (from the tap)."""
@@ -287,6 +317,10 @@ class SessionLoop:
         self._pulses = train
         if self.emg is not None:
             self.sink.pulse_train(self._emg_chunk_index - len(self._pending), train.t0_s)
+
+    def set_mvc_levels(self, mvc_v) -> None:
+        """New MVC levels (V per EMG channel), applied by this loop from its next EMG batch on (any thread)."""
+        self._pending_mvc = tuple(float(v) for v in mvc_v)
 
     def rates_hz(self) -> tuple:
         """(tangential, radial, EMG) rates over the last ~2 s (device time for the chips), Hz."""
