@@ -370,7 +370,9 @@ def analyse(results, scenarios, rig: Rig, host: HostProcess | None, record_path:
                                         for c in out.nonzero_between(t_zero, until)][:5]
         # the faults the recording holds for this scenario (from shortly before the onset to the re-arm)
         window_end = min(until, res.onset_s + 3.0)
-        faults = [e for e in events if (e["kind"] == "fault" or e["code"] in sc.expect)
+        # (an operator's stop is an event of kind "operator"; an EMG source condition may share a fault kind's
+        # code, "emg_flat", but is no fault: the governor latched nothing for it)
+        faults = [e for e in events if (e["kind"] == "fault" or (e["code"] in sc.expect and e["kind"] != "condition"))
                   and res.onset_s - 0.02 <= e["t_host_s"] <= window_end]
         res.fault_codes = [(e["code"], round(1e3 * (e["t_host_s"] - res.onset_s), 1), e["source"]) for e in faults]
         res.window_events = [(e["code"], round(1e3 * (e["t_host_s"] - res.onset_s), 1), e["message"][:160])

@@ -1,7 +1,11 @@
 """Fixtures of the fault campaign: the session runs are made once per pytest session and shared by the
 scenario tests (one shared session per stimulator for the faults a session survives, one session each for
 those that end it); their results are written as JSON at the end (`ALFS_CAMPAIGN_RESULTS`, default
-out/fault_campaign/results-<time>.json), which bench/fault_campaign_report.py aggregates."""
+out/fault_campaign/results-<time>.json), which bench/fault_campaign_report.py aggregates.
+
+``ALFS_CAMPAIGN_FULL=1``: the full matrix (every fault against every stimulator it applies to) instead of the
+fast subset (scenarios.FAST_STIMULATOR). ``ALFS_CAMPAIGN_REPLAY=results.json``: no sessions, the assertions run
+on the results stored by an earlier run (to read why a scenario failed, e.g. with --runxfail)."""
 from __future__ import annotations
 
 import os
@@ -24,10 +28,23 @@ class CampaignRuns:
         self.shared: dict = {}
         self.terminal: dict = {}
         self.all: list = []
+        self.replay = None
+        if os.environ.get("ALFS_CAMPAIGN_REPLAY"):
+            import json
+
+            import campaign
+            doc = json.loads(Path(os.environ["ALFS_CAMPAIGN_REPLAY"]).read_text())
+            self.replay = {(r["stimulator"], r["name"]): campaign.ScenarioResult(**r) for r in doc["results"]}
 
     def result(self, scenario, stimulator):
         import campaign
         import scenarios as S
+
+        if self.replay is not None:                     # ALFS_CAMPAIGN_REPLAY: the assertions on stored results
+            key = (stimulator, scenario.name)
+            if key not in self.replay:
+                pytest.skip(f"not in the replayed results {os.environ.get('ALFS_CAMPAIGN_REPLAY')}")
+            return self.replay[key]
 
         if scenario.terminal and scenario.name != "host_stop_key":
             key = (stimulator, scenario.name)

@@ -169,7 +169,7 @@ SENSOR = [
              chip_dead, ("stale_force",), r"(?i)time ?out|timed out|HX711|chip", restore=chip_alive,
              hold_s=0.5, recovery=True, detection="TIMEOUT flag in the sample"),
     Scenario("sensor_saturation", "Sensor: saturated channel (radial beyond the 24-bit range)", "sensor",
-             saturate_radial, ("stale_force",), r"(?i)saturat", restore=player_resume, hold_s=0.4,
+             saturate_radial, ("force_invalid",), r"(?i)saturat", restore=player_resume, hold_s=0.4,
              recovery=True, detection="SATURATED flag in the sample"),
 ]
 SENSOR_RESET = Scenario(
@@ -180,14 +180,15 @@ SENSOR_RESET = Scenario(
 EMG = [
     Scenario("emg_stream_stops", "EMG: the LSL stream stops", "emg", emg_stop, ("stale_emg",), r"(?i)EMG",
              restore=emg_resume, hold_s=0.6, recovery=True, detection="no EMG chunk for [emg] stale_ms"),
-    Scenario("emg_channel_flat", "EMG: one channel flat (electrode off)", "emg", emg_flat, ("stale_emg",),
+    Scenario("emg_channel_flat", "EMG: one channel flat (electrode off)", "emg", emg_flat, ("emg_flat",),
              r"(?i)flat|electrode", restore=emg_unflat, hold_s=1.0, recovery=True,
              detection="peak-to-peak < 1 uV over flat_window_s"),
-    Scenario("emg_clock_jump", "EMG: the stream's clock jumps (+5 s)", "emg", emg_clock_jump, ("stale_emg",),
+    Scenario("emg_clock_jump", "EMG: the stream's clock jumps (+5 s)", "emg", emg_clock_jump,
+             ("emg_source_changed", "emg_invalid", "stale_emg"),
              r"(?i)clock|time", restore=emg_clock_back, hold_s=0.6, recovery=True,
              detection="EMG source: sample times vs arrival"),
     Scenario("emg_impostor", "EMG: a second outlet with the same name and source id appears", "emg",
-             emg_impostor, ("stale_emg",), r"(?i)impostor|second|another|ambiguous|same", restore=emg_impostor_gone,
+             emg_impostor, ("emg_source_changed",), r"(?i)impostor|second|another|ambiguous|same", restore=emg_impostor_gone,
              hold_s=0.8, recovery=True, detection="EMG source: LSL resolver sees two outlets"),
 ]
 
@@ -265,16 +266,57 @@ TERMINAL = [
 ]
 
 
-def shared_plan(stimulator: str) -> list:
+#: The fast subset that the default suite runs (the full matrix takes ~4.5 min on 2 cores, more than the suite's
+#: budget allows): every fault once, each stimulator at least once. A fault that applies to both stimulators runs
+#: against the one named here ("both": against each); a fault of one stimulator only (NACK, EMCY, bus-off, its
+#: port vanishing...) always runs. The stop key ends each shared session, so it costs nothing to run it on both.
+#: The full matrix (every fault against every stimulator it applies to) runs with ALFS_CAMPAIGN_FULL=1, as
+#: bench/fault_campaign_report.py does.
+FAST_STIMULATOR = {
+    "host_tick_exception": "rehastim2", "host_controller_nan": "canopen", "host_loop_stall": "rehastim2",
+    "emg_stream_stops": "canopen", "emg_channel_flat": "rehastim2", "emg_clock_jump": "canopen",
+    "emg_impostor": "rehastim2",
+    "sensor_bt_drop": "canopen", "sensor_byte_errors": "rehastim2", "sensor_stall": "canopen",
+    "sensor_hx711_timeout": "rehastim2", "sensor_saturation": "canopen", "sensor_reset": "rehastim2",
+    "host_stop_key": "both",
+    "host_sigterm": "canopen", "host_kill9": "rehastim2", "host_disk_full": "canopen",
+}
+
+FULL_ENV = "ALFS_CAMPAIGN_FULL"
+
+
+def full_matrix() -> bool:
+    """True when the full matrix is asked for (environment ALFS_CAMPAIGN_FULL=1)."""
+    return os.environ.get(FULL_ENV, "").strip() not in ("", "0")
+
+
+def in_fast_subset(sc, stimulator: str) -> bool:
+    if stimulator not in sc.stimulators:
+        return False
+    if len(sc.stimulators) == 1:
+        return True
+    where = FAST_STIMULATOR.get(sc.name)
+    if where is None:
+        raise KeyError(f"scenario {sc.name!r} applies to {sc.stimulators} but FAST_STIMULATOR does not say where "
+                       "the fast subset runs it")
+    return where in ("both", stimulator)
+
+
+def _select(plan, stimulator, full):
+    full = full_matrix() if full is None else full
+    return [sc for sc in plan if stimulator in sc.stimulators and (full or in_fast_subset(sc, stimulator))]
+
+
+def shared_plan(stimulator: str, full: bool | None = None) -> list:
     """The faults one session survives, in the order they are run (the board reset last: it restarts the
-    sensor's clock; the stop key ends the session)."""
+    sensor's clock; the stop key ends the session). ``full`` None: the environment decides (`full_matrix`)."""
     stim = STIM_RS2 if stimulator == "rehastim2" else STIM_CAN
     plan = HOST + EMG + SENSOR + stim + [SENSOR_RESET, STOP_KEY]
-    return [sc for sc in plan if stimulator in sc.stimulators]
+    return _select(plan, stimulator, full)
 
 
-def terminal_plan(stimulator: str) -> list:
-    return [sc for sc in TERMINAL if stimulator in sc.stimulators]
+def terminal_plan(stimulator: str, full: bool | None = None) -> list:
+    return _select(TERMINAL, stimulator, full)
 
 
 ALL = HOST + EMG + SENSOR + STIM_RS2 + STIM_CAN + [SENSOR_RESET, STOP_KEY] + TERMINAL

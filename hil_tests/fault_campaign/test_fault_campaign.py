@@ -63,16 +63,41 @@ MARGINAL = {
 }
 
 
+FULL_ONLY = (f"full matrix only ({S.FULL_ENV}=1, as bench/fault_campaign_report.py runs it): the default suite "
+             "runs each fault against one stimulator (scenarios.FAST_STIMULATOR)")
+
+
 def _cases():
     out = []
+    full = S.full_matrix()
     for stim in ("rehastim2", "canopen"):
-        for sc in S.shared_plan(stim) + S.terminal_plan(stim):
+        for sc in S.shared_plan(stim, full=True) + S.terminal_plan(stim, full=True):
             reason = XFAIL.get((sc.name, stim)) or XFAIL.get((sc.name, None))
             marginal = MARGINAL.get((sc.name, stim)) or MARGINAL.get((sc.name, None))
             marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else \
                 [pytest.mark.xfail(strict=False, reason="timing margin: " + marginal)] if marginal else []
+            if not full and not S.in_fast_subset(sc, stim):
+                marks = [pytest.mark.skip(reason=FULL_ONLY)]
             out.append(pytest.param(sc, stim, id=f"{stim}-{sc.name}", marks=marks))
     return out
+
+
+def test_fast_subset_runs_every_fault_and_each_stimulator():
+    """The default suite's subset: every scenario of the campaign at least once, each stimulator at least once,
+    and the shared sessions still end with the stop key (counted by hand from scenarios.py: 30 scenarios, 17
+    of them for both stimulators)."""
+    fast = [(sc.name, stim) for stim in ("rehastim2", "canopen")
+            for sc in S.shared_plan(stim, full=False) + S.terminal_plan(stim, full=False)]
+    assert {name for name, _ in fast} == {sc.name for sc in S.ALL}
+    assert len(S.ALL) == 30 and sum(len(sc.stimulators) == 2 for sc in S.ALL) == 17
+    assert {stim for _, stim in fast} == {"rehastim2", "canopen"}
+    for stim in ("rehastim2", "canopen"):
+        assert S.shared_plan(stim, full=False)[-1].name == "host_stop_key"
+        full = S.shared_plan(stim, full=True) + S.terminal_plan(stim, full=True)
+        sub = S.shared_plan(stim, full=False) + S.terminal_plan(stim, full=False)
+        assert [sc.name for sc in full if sc in sub] == [sc.name for sc in sub], "the subset keeps the order"
+    # each fault exactly once, but the stop key (it ends both shared sessions)
+    assert len(fast) == len(S.ALL) + 1
 
 
 def _what_happened(message: str) -> str:
