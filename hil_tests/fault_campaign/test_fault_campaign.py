@@ -2,7 +2,9 @@
 that names the fault and says what to do, and a recording that lost nothing; recovery needs the operator.
 
 Each scenario is one test, parametrised over the stimulators it applies to (the simulated RehaStim2 through
-pysciencemode, the simulated CANopen node through python-can's slcan). The references are outside the host:
+pysciencemode, the simulated CANopen node through python-can's slcan). The default suite runs a fast subset (every
+fault once, each stimulator: scenarios.FAST_STIMULATOR; the other pairs are skipped); ALFS_CAMPAIGN_FULL=1 runs
+the full matrix, as bench/fault_campaign_report.py does. The references are outside the host:
 the devices' own logs (what current flowed, when, and every update they received), the simulated board's
 truth log (every conversion it produced), the taps of what reached the host. Limits: host-detected faults
 <= 100 ms from onset to zero at the device; kill -9 and a vanished stimulator port <= the device's own timeout
