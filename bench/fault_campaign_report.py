@@ -5,8 +5,8 @@
 
 Each run is the campaign's pytest suite (hil_tests/fault_campaign) on its full matrix (``ALFS_CAMPAIGN_FULL=1``:
 every fault against every stimulator it applies to; the default suite runs a fast subset, each fault against one
-stimulator) with ``ALFS_CAMPAIGN_RESULTS`` set, so the results JSON of every run is kept (out/fault_campaign/run-K.json); ``--from-results`` skips the runs and
-aggregates files already made. Per scenario and stimulator: how it was detected (the fault code recorded and
+stimulator) with ``ALFS_CAMPAIGN_RESULTS`` set, so the results JSON of every run is kept
+(out/fault_campaign/run-K.json); ``--from-results`` skips the runs and aggregates files already made. Per scenario and stimulator: how it was detected (the fault code recorded and
 its source), time from onset to zero current at the device (its own log) as p50 / max over the runs, the limit
 of its class, the operator's message (its first sentence and the detail of the first run), and what the
 recording lost. The table between the markers ``<!-- fault-campaign:begin -->`` / ``<!-- fault-campaign:end

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -152,7 +153,7 @@ def report(rig, host, out, mem, drops, t0, args, unplanned):
         lat_cmd = [(t - t0, t - t_rx[k]) for k, t, s in zip(cmd_tick.tolist(), cmd_t.tolist(), state)
                    if k in t_rx and s == "armed"]
         # device receipt: each ok write's tick -> the device's rx of it (the write window holds it)
-        from campaign import _device_updates
+        from campaign import LATE_DELIVERY_S, _device_updates
         dev = _device_updates(rig)
         dev_t = np.array([t for t, _ in dev])
         lat_dev = []
@@ -161,11 +162,13 @@ def report(rig, host, out, mem, drops, t0, args, unplanned):
             if not ok or k not in t_rx or not len(dev_t):
                 continue
             j = int(np.searchsorted(dev_t, ws))
-            if j < len(dev_t) and dev_t[j] <= we + (0.05 if rig.stimulator == "canopen" else 0.0):
+            # CANopen: the adapter and node processes may pass a write on late (campaign.LATE_DELIVERY_S): kept,
+            # so that a slow delivery shows in the percentiles instead of dropping out of them
+            if j < len(dev_t) and dev_t[j] <= we + (LATE_DELIVERY_S if rig.stimulator == "canopen" else 0.0):
                 lat_dev.append((dev_t[j] - t0, dev_t[j] - t_rx[k]))
     minutes = int(math.ceil(args.duration_s / 60.0))
     load = open("/proc/loadavg").read().split()[:3]
-    lines = [f"machine: 2 cores shared; load average at the end {' '.join(load)} (1/5/15 min)",
+    lines = [f"machine: {os.cpu_count()} cores, shared; load average at the end {' '.join(load)} (1/5/15 min)",
              f"soak: {args.duration_s:.0f} s live session ({rig.stimulator}), link drop of {args.drop_s:g} s every "
              f"{args.drop_every_s:g} s ({len(drops)} drops), real time (host-clock limits)",
              "latency (ms)            minute   n      p50     p99     max"]
