@@ -70,7 +70,7 @@ def main(argv=None):
     from host_process import HostProcess
     from rig import Rig
 
-    out = Path(args.out)
+    out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     rig = Rig(args.stimulator, out, duration_s=args.duration_s + 30.0).start()
     host = HostProcess(rig, out / "session.h5", out).start()

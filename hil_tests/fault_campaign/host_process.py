@@ -23,8 +23,8 @@ HERE = Path(__file__).resolve().parent
 class HostProcess:
     def __init__(self, rig, record_path: Path, folder: Path, env: dict | None = None):
         self.rig = rig
-        self.record_path = Path(record_path)
-        self.folder = Path(folder)
+        self.record_path = Path(record_path).resolve()      # absolute: the child runs in `folder`
+        self.folder = Path(folder).resolve()
         self.side_path = self.folder / "side.jsonl"
         self.env = env
         self.proc = None
