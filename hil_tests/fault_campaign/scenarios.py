@@ -188,7 +188,8 @@ EMG = [
              r"(?i)clock|time", restore=emg_clock_back, hold_s=0.6, recovery=True,
              detection="EMG source: sample times vs arrival"),
     Scenario("emg_impostor", "EMG: a second outlet with the same name and source id appears", "emg",
-             emg_impostor, ("emg_source_changed",), r"(?i)impostor|second|another|ambiguous|same", restore=emg_impostor_gone,
+             emg_impostor, ("emg_source_changed",), r"(?i)impostor|second|another|ambiguous|same",
+             restore=emg_impostor_gone,
              hold_s=0.8, recovery=True, detection="EMG source: LSL resolver sees two outlets"),
 ]
 
