@@ -75,12 +75,12 @@ def run_operator(session, screen, keys=None, duration_s: float | None = None, au
                 elif session.key_input_lost(why):
                     reason = f"the operator's key input ended ({why}) while stimulation was armed"
                     session.end_kind = "keys_lost"
-                    screen.message(f"STIMULATION STOPPED: {why}: nobody can stop it by key any more; the session "
-                                   f"ends")
+                    screen.message(f"STIMULATION STOPPED: the operator's key input ended ({why}): nobody can stop "
+                                   f"it by key any more; the session ends")
                     break
                 else:
-                    screen.message(f"warning: {why}: arming is refused from now on (no stop key); the session "
-                                   f"records on until its duration or Ctrl-C")
+                    screen.message(f"warning: the operator's key input ended ({why}): arming is refused from now "
+                                   f"on (no stop key); the session records on until its duration or Ctrl-C")
             if key == "arm":
                 try:
                     session.arm("operator pressed a")

@@ -157,6 +157,9 @@ def replay(path, changes: dict | None = None, control=None):
         mt = r.table("session/mvc_levels")
         mvc_rows = list(zip(mt.column("first_chunk").tolist(), np.asarray(mt.column("mvc_v")).tolist())) \
             if len(mt) else []
+        rt = r.table("session/retares")             # a re-tare during the session (key r), from its frame on
+        retare_rows = list(zip(rt.column("frame_index").tolist(), np.asarray(rt.column("offset_counts")).tolist())) \
+            if len(rt) else []
     by_frame = {int(f): i for i, f in enumerate(tk["frame_index"])}
     decisions = []
     emg_done = 0
@@ -192,10 +195,14 @@ def replay(path, changes: dict | None = None, control=None):
                 log.info("replay: EMG batch %d refused as live: %s", batch_i, exc)
             batch_i += 1
 
+    retare_i = 0
     for index, rx in frames:
         f = rx.frame
         if index < startup or not isinstance(f, SampleFrame):
             continue                       # the startup checks' frames never reached the pipeline
+        while retare_i < len(retare_rows) and retare_rows[retare_i][0] <= index:
+            pipe.set_offset_counts(retare_rows[retare_i][1])
+            retare_i += 1
         row = by_frame.get(index)
         if row is not None:
             feed_emg(int(tk["emg_samples"][row]))

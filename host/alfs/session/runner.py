@@ -208,6 +208,9 @@ class LiveSession:
         warning = check_board(record, identify)
         if warning:
             self._warn(warning)
+        if self.stimulator is not None and self.profile.ramp_s == 0:
+            self._warn(f"profile {self.profile.source}: ramp_s = 0: no start ramp after arming or resuming (only "
+                       f"the slew limit, {self.profile.slew_per_s:g} {self.profile.unit}/s, smooths the first rise)")
         stimulated = stimulated_muscles(self.settings, self.profile, self.control.tables)
         if self.settings.emg.enabled and self.emg is None and self.settings.control.fusion == "assist_as_needed":
             raise ConfigError(f"{self.settings.source}: fusion 'assist_as_needed' needs the EMG stream "

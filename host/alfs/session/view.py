@@ -9,7 +9,7 @@ On a terminal: a `rich` live screen (redrawn in place, ~10 Hz), not scrolling li
     ch muscle  intensity / cap             EMG envelope (MVC)
      1 AD      ████████░░░░  21 / 45 mA    ▆ 0.31
     fault  -
-    keys   a arm   space pause/resume   q stop
+    keys   a arm   space pause/resume   r re-tare   q stop
 
 Elsewhere (a pipe, a log): one plain line per second. Keys come from the terminal (single key presses,
 no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q", "r"), so a test or a
@@ -84,6 +84,11 @@ def view_model(session, now_s: float) -> dict:
                       "emg": env, "flat": flat})
     vm["channels"] = chans
     vm["countdown"] = getattr(session, "countdown_text", "")
+    sup = getattr(session, "supply", None)
+    vm["supply"] = (f"supply {sup.vcc_mv / 1000:.2f} V {sup.level.upper()}" if sup is not None and sup.level != "ok"
+                    else "")
+    refusals = session.arm_refusals() if hasattr(session, "arm_refusals") and gov is not None else []
+    vm["arming"] = ("ARMING REFUSED: " + "; ".join(r.split(":")[0] for r in refusals)) if refusals else ""
     return vm
 
 
@@ -101,6 +106,10 @@ def plain_line(vm: dict) -> str:
         parts.append("emg=" + ",".join(_f(c["emg"], "{:.2f}") for c in vm["channels"]))
     if vm["fault"]:
         parts.append("FAULT " + vm["fault"][:120])
+    if vm.get("supply"):
+        parts.append(vm["supply"])
+    if vm.get("arming"):
+        parts.append(vm["arming"][:120])
     if vm.get("countdown"):
         parts.append(vm["countdown"])
     return " | ".join(parts)
@@ -148,7 +157,10 @@ def render(vm: dict):
             t.append(" FLAT", style="bold red")
         t.append("\n")
     t.append("fault  " + (vm["fault"] or "-") + "\n", style="bold red" if vm["fault"] else "")
-    t.append("keys   a arm   space pause/resume   q stop (zero first, then the recording is closed)", style="dim")
+    if vm.get("supply") or vm.get("arming"):
+        t.append("  ".join(x for x in (vm.get("supply"), vm.get("arming")) if x) + "\n", style="bold yellow")
+    t.append("keys   a arm   space pause/resume   r re-tare   q stop (zero first, then the recording is closed)",
+             style="dim")
     return t
 
 
@@ -339,8 +351,8 @@ class KeyReader:
             logging.getLogger(__name__).info("no operator keys from stdin: %s", exc)
             self._end(f"stdin cannot be read ({exc})" if not self.had_input else f"reading stdin failed ({exc})")
             return
-        self._end("end of the key input (stdin closed: the program or pipe sending the keys ended)"
-                  if self.stream is not None else "no stdin")
+        self._end("stdin closed: the program or pipe sending the keys ended" if self.stream is not None
+                  else "no stdin")
 
     def _lines(self):
         if self.stream is None:

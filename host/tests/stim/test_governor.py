@@ -241,11 +241,11 @@ def test_pulse_width_modulation(profile_pw, clock):
     gov, sim = make(p, clock)
     gov.arm("t")
     cmd = step(gov, clock, {"AD": 1.0, "PM": 0.51, "LOTB": 0.0})
-    ad, pm, lotb = cmd.governed
+    ad, pm, lotb = (cmd.governed[p.channel_numbers.index(ch)] for ch in (1, 3, 5))
     assert (ad.current_ma, ad.pulse_width_us) == (40.0, 300.0)     # charge cap 12 uC / 40 mA = 300 us
     assert (pm.current_ma, pm.pulse_width_us) == (42.0, 200.0)     # 100 + 0.5 * 200
     assert lotb.current_ma == 0.0                                  # zero is 0 mA, whatever the width
-    assert cmd.clamps[0].reason == "charge"
+    assert [c.reason for c in cmd.clamps if c.channel == 1] == ["charge"]
 
 
 def test_context_manager_stops_on_exception(profile, clock):
