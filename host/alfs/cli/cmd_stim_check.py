@@ -182,7 +182,13 @@ def run(args) -> int:
             ceiling = min(ceiling, charge_cap)
         ceiling = int(ceiling / grid + 1e-9) * grid
         if ceiling <= step:
-            raise ConfigError(f"--ceiling {ceiling:g} {unit}: must be above one step ({step:g} {unit})")
+            flag = f"--step-{'ma' if mod == 'current' else 'us'} {step:g}"
+            if args.ceiling is not None:
+                raise ConfigError(f"--ceiling {args.ceiling:g} {unit} (channel {c.channel}: {ceiling:g} {unit} "
+                                  f"within the device and charge limits): must be above one step ({flag})")
+            raise ConfigError(f"{flag}: the search ceiling of channel {c.channel} ({c.muscle}) is {ceiling:g} {unit} "
+                              f"(its maximum comfortable {hi:g} + {margin:g} {unit}, within the device and charge "
+                              f"limits): the step must be below it; use a smaller step or give --ceiling")
         ceilings[c.channel] = ceiling
         fields = {}
         if mod == "current":

@@ -59,7 +59,8 @@ class AckTap(Stimulator):
         self.inner._reenable(frequency_hz, channels, timeout_s)
 
     def _simulated_reason(self) -> str:
-        return self.inner._simulated_reason()
+        from alfs.stim.governor import simulated_device_reason
+        return simulated_device_reason(self.inner)
 
     def set_fault_callback(self, callback) -> None:
         super().set_fault_callback(callback)

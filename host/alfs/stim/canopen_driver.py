@@ -316,12 +316,6 @@ class CanopenStimulator(Stimulator):
             if locked:
                 self._tx_lock.release()
 
-    def _simulated_reason(self) -> str:
-        if self.spec.interface == "virtual":
-            return f"python-can's in-process virtual bus (channel {self.spec.channel!r})"
-        from alfs.stim.stimulator import pseudo_terminal_reason
-        return pseudo_terminal_reason(self.spec.channel)
-
     def status(self) -> StimulatorStatus:
         return StimulatorStatus(open=self._open, stimulating=any(self._applied_currents_raw),
                                 last_ack_host_s=self._last_ack_host_s, fault=self._fault_msg)

@@ -40,6 +40,7 @@ import logging
 import math
 import os
 import signal
+import stat
 import sys
 import threading
 import time
@@ -146,6 +147,48 @@ def effective_caps(profile: Profile, limits) -> dict[int, tuple[float, str]]:
     return out
 
 
+#: Linux device numbers of pseudo-terminal slaves (/dev/pts/N: majors 136-143, the kernel's
+#: Documentation/admin-guide/devices.txt). The simulated devices (alfs.sim) sit on ptys; a real stimulator's
+#: USB-serial adapter is a ttyUSB/ttyACM device. A real device behind a pty bridge (socat, ser2net) would be
+#: taken as simulated: the guard is against a mistake, not against a determined operator.
+PTY_SLAVE_MAJORS = range(136, 144)
+
+
+def pseudo_terminal_reason(port: str) -> str:
+    """'PORT is a pseudo-terminal ...' if `port` (after symlinks) is a pty slave, else ''."""
+    try:
+        st = os.stat(port)
+    except (OSError, ValueError, TypeError):
+        return ""
+    if stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in PTY_SLAVE_MAJORS:
+        real = os.path.realpath(port)
+        return f"{port}{f' ({real})' if real != port else ''} is a pseudo-terminal, as the simulated devices use"
+    return ""
+
+
+def simulated_device_reason(stimulator) -> str:
+    """Why `stimulator`'s device is certainly a simulated one, or '' if it may be a real stimulator.
+
+    Read from the driver's public description, without a method of the Stimulator interface: the in-process
+    `alfs.stim.sim.SimStimulator`; CANopen on python-can's virtual bus; a RehaStim2 or a CANopen adapter whose
+    port is a pseudo-terminal (`pseudo_terminal_reason`). A wrapper (the session's tap, replay's stand-in)
+    answers for itself with a ``_simulated_reason()`` method. Anything else (a USB-serial port, an unknown
+    driver) may be real."""
+    hook = getattr(stimulator, "_simulated_reason", None)
+    if callable(hook):
+        return str(hook() or "")
+    from alfs.stim.sim import SimStimulator
+    if isinstance(stimulator, SimStimulator):
+        return "the in-process simulated stimulator"
+    spec = getattr(stimulator, "spec", None)
+    if getattr(spec, "interface", None) == "virtual":
+        return f"python-can's in-process virtual bus (channel {getattr(spec, 'channel', '')!r})"
+    port = getattr(stimulator, "port_name", None) or getattr(spec, "channel", None)
+    if isinstance(port, str) and port:
+        return pseudo_terminal_reason(port)
+    return ""
+
+
 def fault_kind_for(exc: BaseException) -> FaultKind:
     """The fault kind a driver exception stands for."""
     for cls, kind in _ERROR_KINDS:
@@ -180,7 +223,7 @@ class Governor:
         (default True; tests of the logic may turn them off).
     simulated_profile_override : str, optional
         A profile marked ``simulated = true`` (a simulated participant's numbers, measured on nobody) is
-        refused on a stimulator that may be real (the driver's `_simulated_reason` is empty: a RehaStim2 on a
+        refused on a stimulator that may be real (`simulated_device_reason` is empty: a RehaStim2 on a
         USB-serial port, CANopen over a real adapter), unless this gives the operator's reason; the reason is
         in the ``open`` event (recorded by the session).
     threads : bool
@@ -201,16 +244,8 @@ class Governor:
                  simulated_profile_override: str | None = None):
         if not isinstance(stimulator, Stimulator):
             raise ConfigError(f"the governor needs a Stimulator driver, got {type(stimulator).__name__}")
-        self.simulated_device = stimulator._simulated_reason()
+        self.simulated_device = simulated_device_reason(stimulator)
         self.simulated_profile_override = (simulated_profile_override or "").strip()
-        if getattr(profile, "simulated", False) and not self.simulated_device \
-                and not self.simulated_profile_override:
-            raise ConfigError(
-                f"profile {profile.source}: it is a simulated participant's ({profile.person}, simulated = true: "
-                f"its numbers were measured on nobody) and the stimulator ({stimulator.limits.name}) may be a real "
-                f"one: refused. Use the person's own profile (made with `alfs stim-check` on them); to drive a "
-                f"real device with it anyway (bench tests without a person), give the reason with "
-                f"--allow-simulated-profile REASON (recorded)")
         if not (isinstance(watchdog_s, (int, float)) and math.isfinite(watchdog_s)
                 and 0.0 < watchdog_s <= MAX_WATCHDOG_S):
             raise ConfigError(f"watchdog_s = {watchdog_s!r}: expected a time in s, > 0 and <= {MAX_WATCHDOG_S}")
@@ -346,6 +381,15 @@ class Governor:
         with self._lock:
             if self._state is not GovernorState.closed:
                 return self
+        # before the device is touched: a simulated participant's profile on a device that may be real
+        if getattr(self.profile, "simulated", False) and not self.simulated_device \
+                and not self.simulated_profile_override:
+            raise ConfigError(
+                f"profile {self.profile.source}: it is a simulated participant's ({self.profile.person}, "
+                f"simulated = true: its numbers were measured on nobody) and the stimulator ({self.limits.name}) may be a real "
+                f"one: refused. Use the person's own profile (made with `alfs stim-check` on them); to drive a "
+                f"real device with it anyway (bench tests without a person), give the reason with "
+                f"--allow-simulated-profile REASON (recorded)")
         self._driver.set_fault_callback(self._on_driver_fault)
         self._driver.open(self.profile.frequency_hz, self._channels, timeout_s=self.open_timeout_s)
         with self._lock:

@@ -460,10 +460,6 @@ class RehaStim2(Stimulator):
             log.error("RehaStim2 on %s: could not send the stop (%s); the device stops itself %.1f s after the "
                       "last valid packet", self.port_name, exc, WATCHDOG_TIMEOUT_S)
 
-    def _simulated_reason(self) -> str:
-        from alfs.stim.stimulator import pseudo_terminal_reason
-        return pseudo_terminal_reason(self.port_name)
-
     def status(self) -> StimulatorStatus:
         return StimulatorStatus(open=self._client is not None and not self._gone,
                                 stimulating=not self._stopped and self._output_nonzero,

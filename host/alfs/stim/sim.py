@@ -92,9 +92,6 @@ class SimStimulator(Stimulator):
         if self._block is not None:
             pass  # a blocked _write stays blocked: stop() never waits for it (interface contract)
 
-    def _simulated_reason(self) -> str:
-        return "the in-process simulated stimulator"
-
     def status(self) -> StimulatorStatus:
         with self._lock:
             return StimulatorStatus(open=self._open, stimulating=any(s.current_ma > 0 for s in self._output),

@@ -115,12 +115,6 @@ class Stimulator(abc.ABC):
     def close(self) -> None:
         """`stop`, then release the port/bus. Safe to call twice."""
 
-    def _simulated_reason(self) -> str:
-        """Why this driver's device is a simulated one, or '' if it may be a real stimulator (the default).
-        The governor refuses a profile marked ``simulated = true`` on a device that may be real, unless the
-        operator overrides it with a recorded reason (docs/stimulation.md, "Simulated profiles")."""
-        return ""
-
     def set_fault_callback(self, callback: FaultCallback | None) -> None:
         """The governor registers here to hear of device faults."""
         self._on_fault = callback
@@ -148,26 +142,6 @@ class Stimulator(abc.ABC):
 
     def __exit__(self, *exc):
         self.close()
-
-
-#: Linux device numbers of pseudo-terminal slaves (/dev/pts/N: majors 136-143, Documentation/admin-guide/
-#: devices.txt). The simulated devices (alfs.sim) sit on ptys; a real stimulator's USB-serial adapter is a
-#: ttyUSB/ttyACM device. A real device behind a pty bridge (socat, ser2net) would be taken as simulated.
-PTY_SLAVE_MAJORS = range(136, 144)
-
-
-def pseudo_terminal_reason(port: str) -> str:
-    """'PORT is a pseudo-terminal ...' if `port` (after symlinks) is a pty slave, else ''."""
-    import os
-    import stat
-    try:
-        st = os.stat(port)
-    except (OSError, ValueError, TypeError):
-        return ""
-    if stat.S_ISCHR(st.st_mode) and os.major(st.st_rdev) in PTY_SLAVE_MAJORS:
-        real = os.path.realpath(port)
-        return f"{port}{f' ({real})' if real != port else ''} is a pseudo-terminal, as the simulated devices use"
-    return ""
 
 
 _REGISTRY: dict[str, Callable[[str], Stimulator]] = {}

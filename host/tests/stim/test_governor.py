@@ -376,3 +376,46 @@ def test_the_arm_and_resume_events_carry_the_ramp_start(profile):
     gov.resume()
     ev = [e for e in gov.events if e.kind == "resume"][-1]
     assert ev.t_s == gov._ramp_t0
+
+
+# -- a simulated participant's profile on a device that may be real (review 35525ed finding 6) ---------------
+
+class _MaybeReal(SimStimulator):
+    """The in-process stimulator standing in for a driver whose device may be a real one."""
+
+    def _simulated_reason(self) -> str:
+        return ""
+
+
+def test_simulated_profile_refused_on_a_device_that_may_be_real(profile, clock):
+    assert profile.simulated                                  # profiles/sim_participant.toml says so
+    dev = _MaybeReal(clock)
+    gov = Governor(profile, dev, clock=clock, threads=False, install_exit_handlers=False)
+    with pytest.raises(ConfigError, match=r"simulated participant's \(SIM-001.*--allow-simulated-profile"):
+        gov.open()
+    assert dev.received == [] and gov.state is GovernorState.closed      # nothing reached the device
+    events = []
+    gov = Governor(profile, _MaybeReal(clock), clock=clock, threads=False, install_exit_handlers=False,
+                   simulated_profile_override="bench test, load resistors, nobody connected",
+                   on_event=events.append)
+    gov.open()
+    assert gov.state is GovernorState.disarmed
+    opened = [e for e in events if e.kind == "open"]
+    assert opened and "MAY BE REAL" in opened[0].detail and "load resistors" in opened[0].detail
+
+
+def test_simulated_devices_are_told_apart_from_devices_that_may_be_real(clock):
+    import os
+    from alfs.stim.governor import simulated_device_reason
+    from alfs.stim.rehastim2 import RehaStim2
+    from alfs.stim.stimulator import from_spec
+    assert "in-process" in simulated_device_reason(SimStimulator(clock))
+    assert simulated_device_reason(RehaStim2("/dev/null")) == ""           # a character device, not a pty
+    assert simulated_device_reason(RehaStim2("/dev/ttyUSB-alfs-none")) == ""  # missing: may be real
+    master, slave = os.openpty()
+    try:
+        assert "pseudo-terminal" in simulated_device_reason(RehaStim2(os.ttyname(slave)))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "virtual bus" in simulated_device_reason(from_spec("canopen:virtual:node=5"))

@@ -321,3 +321,20 @@ def test_save_refuses_to_overwrite_a_different_archive(tmp_path):
     with pytest.raises(ConfigError, match=r"p.v1.toml: an archived version 1 already exists and differs"):
         save_new_version(p, path, "x")
     assert load_profile(path).version == 1
+
+
+@pytest.mark.parametrize("field, value, modulation", [("slew_ma_per_s", 1e9, "current"),
+                                                       ("slew_ma_per_s", 2500, "current"),
+                                                       ("slew_us_per_s", 8001, "pulse_width")])
+def test_slew_limit_has_an_upper_bound(field, value, modulation):
+    """Review 35525ed finding 10: a typo (2500 for 250) or 1e9 turned the slew limit off in effect."""
+    d = base()
+    if modulation == "pulse_width":
+        d["stimulation"] = {"modulation": "pulse_width", "frequency_hz": 30, "ramp_s": 0, "slew_us_per_s": 1000}
+        d["channel"] = [{"channel": 3, "muscle": "PM", "current_ma": 40, "threshold_us": 80,
+                         "max_comfortable_us": 250}]
+    d["stimulation"][field] = value
+    limit = "1000" if modulation == "current" else "8000"
+    refused(d, rf"field 'stimulation.{field}'.*expected <= {limit}", limits=None)
+    d["stimulation"][field] = float(limit)
+    parse_profile(d, "person.toml")                       # the bound itself is allowed

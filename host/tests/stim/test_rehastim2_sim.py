@@ -118,8 +118,7 @@ def test_default_reply_timeout():
     from alfs.stim.governor import Governor
     from alfs.stim.profile import load_profile
     from stim_testkit import PROFILE_CURRENT
-    gov = Governor(load_profile(PROFILE_CURRENT), drv, install_exit_handlers=False, threads=False,
-                   simulated_profile_override="test: /dev/null is no stimulator, nothing is opened")
+    gov = Governor(load_profile(PROFILE_CURRENT), drv, install_exit_handlers=False, threads=False)
     assert gov.write_timeout_s == pytest.approx(max(0.25, drv.max_write_s + 0.05))
 
 

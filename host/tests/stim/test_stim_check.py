@@ -128,6 +128,10 @@ def test_pulse_width_modulation_steps_the_width(tmp_path):
     (["--step-ma", "0.5"], "expected a positive multiple of the simulated stimulator's resolution (1 mA)"),
     (["--watchdog-ms", "400"], "argument --watchdog-ms"),
     (["--step-ma", "nan"], "argument --step-ma"),
+    (["--step-ma", "25"], "argument --step-ma"),          # review 35525ed finding 10: at most 5 mA per key
+    (["--step-us", "200"], "argument --step-us"),         # at most 50 us per key
+    (["--ceiling", "3", "--step-ma", "5"], "--ceiling 3 mA (channel 1: 3 mA within the device and charge limits): "
+                                           "must be above one step (--step-ma 5)"),
 ])
 def test_bad_arguments_are_one_line_errors(person, args, message):
     r = subprocess.run([*ALFS, "stim-check", "--profile", str(person), "--stimulator", "sim", "--keys", "/dev/null",
