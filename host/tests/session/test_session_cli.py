@@ -37,3 +37,29 @@ def test_replay_set_option_is_checked(tmp_path, capsys):
     f = tmp_path / "missing.h5"
     assert alfs_main(["replay", str(f), "--set", "nodot=3"]) == 2
     assert "expected section.key=value" in capsys.readouterr().err
+
+
+def _session_file(tmp_path):
+    """A valid session file whose devices do not exist: a --record refusal must come before any of them."""
+    f = tmp_path / "s.toml"
+    f.write_text('format = "alfs-session"\nversion = 1\n[control]\nfusion = "full"\n[emg]\nenabled = false\n'
+                 '[sensor]\nport = "/dev/alfs-no-such-sensor"\n'
+                 '[stimulation]\nstimulator = "rehastim2:/dev/alfs-no-such-stimulator"\n')
+    return f
+
+
+def test_record_path_refused_before_any_device_is_opened(tmp_path, capsys):
+    """Review 35525ed finding 19: the --record path was checked after the sensor, EMG, stimulator and re-tare,
+    and a path under a file was called a missing folder."""
+    f = _session_file(tmp_path)
+    existing = tmp_path / "old.h5"
+    existing.write_bytes(b"x")
+    cases = [(existing, "already exists"), (tmp_path, "is a folder"),
+             (f / "x.h5", f"{f} is a file, expected a folder"),
+             (tmp_path / "nodir" / "x.h5", "does not exist: create it first")]
+    for path, message in cases:
+        assert alfs_main(["session", "--session", str(f), "--record", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert f"--record {path}" in err and message in err, err
+        assert "no-such-sensor" not in err and "Traceback" not in err
+    assert existing.read_bytes() == b"x"

@@ -1,0 +1,26 @@
+"""The shipped example profiles run a session as they are (review 35525ed finding 18: the pulse-width profile
+had three channels and no EMG map, so every session refused it)."""
+import pytest
+
+from alfs.model.parameters import MUSCLE_NAMES
+from alfs.session.build import emg_map
+from alfs.session.devices import emg_channel_count
+from alfs.session.settings import SessionSettings
+from alfs.sim.sensor import REPO_ROOT
+from alfs.stim.profile import load_profile
+from alfs.stim.rehastim2 import REHASTIM2_LIMITS
+
+PROFILES = sorted((REPO_ROOT / "profiles").glob("*.toml"))
+
+
+@pytest.mark.parametrize("path", PROFILES, ids=[p.name for p in PROFILES])
+@pytest.mark.parametrize("fusion", ["assist_as_needed", "full"])
+def test_every_shipped_profile_covers_the_driven_muscles_and_the_emg_map(path, fusion):
+    profile = load_profile(path, REHASTIM2_LIMITS)
+    # the controller may drive each of the six muscles (alfs.model.parameters): each needs a channel
+    assert sorted(c.muscle for c in profile.channels) == sorted(MUSCLE_NAMES)
+    settings = SessionSettings().changed({("control", "fusion"): fusion, ("emg", "stream_name"): "amp",
+                                          ("emg", "source_id"): "amp-1"})       # EMG enabled (the default)
+    n = emg_channel_count(settings, profile)
+    mapping, mvc = emg_map(settings, profile, set(MUSCLE_NAMES), n, profile.emg.units or "mV")
+    assert sorted(mapping) == sorted(MUSCLE_NAMES) and len(mvc) == n and all(m > 0 for m in mvc)
