@@ -68,7 +68,7 @@ def test_load_during_the_start_up_retare_refuses_arming_until_a_retare_within_th
 
 def test_brown_out_supply_warns_records_and_refuses_arming(tmp_path, tables, product_elf):
     d, control = tables
-    csv = write_pushes(tmp_path / "p.csv", control, [("rest", 4.0), ("pushes", 30)])
+    csv = write_pushes(tmp_path / "p.csv", control, [("rest", 10.0), ("pushes", 30)])
     with Rig(tmp_path, d, pushes_csv=csv, vcc_v=4.40) as rig:
         child = rig.run()
         line = child.wait_line("brown-out", 40)
@@ -93,7 +93,7 @@ def _small_file_limit(limit_bytes):
 
 def test_a_failed_recording_refuses_arming_and_the_summary_says_so(tmp_path, tables, product_elf):
     d, control = tables
-    csv = write_pushes(tmp_path / "p.csv", control, [("rest", 3.0), ("pushes", 80)])
+    csv = write_pushes(tmp_path / "p.csv", control, [("rest", 10.0), ("pushes", 80)])
     with Rig(tmp_path, d, pushes_csv=csv) as rig:
         child = rig.run(preexec_fn=_small_file_limit(3_000_000))
         child.wait_line("session started DISARMED", 40)
