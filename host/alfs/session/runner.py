@@ -128,6 +128,12 @@ class SessionSummary:
     recorder_failed_at_s: float | None = None
 
 
+def decoder_errors(link) -> int:
+    """Chunks the link's decoder rejected so far (CRC, COBS, length), 0 without a decoder."""
+    ds = getattr(getattr(link, "decoder", None), "stats", None)
+    return (ds.crc_errors + ds.cobs_errors + ds.length_errors) if ds is not None else 0
+
+
 class LiveSession:
     """One session (module docstring).
 
@@ -195,6 +201,7 @@ class LiveSession:
         self.end_kind = ""                     # how it ended (alfs.session.operator.END_EXIT_CODES)
         self.end_signal = None
         self.countdown_text = ""
+        self.decoder_errors_at_start = 0       # rejected while connecting (start): not shown as link errors
 
     # -- startup -------------------------------------------------------------------------------------------
     def start(self) -> "LiveSession":
@@ -242,8 +249,13 @@ class LiveSession:
             self.sink.frame(rx)
         self.t_start_s = self.clock()
         self.injector.set_start(self.t_start_s)
+        # chunks the decoder rejected while connecting (the first bytes read are usually the tail of a frame
+        # the board sent before the port was opened: a resync, not a link fault); the view counts from here
+        self.decoder_errors_at_start = decoder_errors(self.link)
         self.sink.event("info", "session_start", f"session started disarmed; tick rate {rate:.2f} Hz; "
-                        f"{len(tee.kept)} frames read during the startup checks", "session", self.t_start_s)
+                        f"{len(tee.kept)} frames read during the startup checks; decoder: "
+                        f"{self.decoder_errors_at_start} chunk(s) rejected while connecting",
+                        "session", self.t_start_s)
         for w in self.warnings:
             self.sink.event("warning", "startup", w, "session", self.t_start_s)
         for key, text in self._arm_blocks.items():

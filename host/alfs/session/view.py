@@ -56,9 +56,8 @@ def view_model(session, now_s: float) -> dict:
     vm["frames"] = st.frames if st else 0
     vm["samples"] = list(st.samples) if st else [0, 0]
     vm["emg_chunks"] = st.emg_chunks if st else 0
-    dec = getattr(session.link, "decoder", None)
-    ds = dec.stats if dec is not None else None
-    vm["decoder_errors"] = (ds.crc_errors + ds.cobs_errors + ds.length_errors) if ds is not None else 0
+    from alfs.session.runner import decoder_errors
+    vm["decoder_errors"] = max(0, decoder_errors(session.link) - getattr(session, "decoder_errors_at_start", 0))
     vm["rates_hz"] = list(session.rates_hz()) if hasattr(session, "rates_hz") else [float("nan")] * 3
     trace = list(loop.trace) if loop is not None else []
     vm["trace_t"] = [x[1] for x in trace]
@@ -72,6 +71,8 @@ def view_model(session, now_s: float) -> dict:
     emg = session.pipeline.emg_state if session.pipeline is not None else None
     emg_map = session.pipeline.emg_muscles if session.pipeline is not None else {}
     unit = session.profile.unit if session.profile is not None else "mA"
+    if session.state == "closed":
+        cmd = None                  # stopped: zero was sent; the last command is no longer what the device does
     for i, c in enumerate(session.profile.channels):
         gov_v = cmd.governed_values[i] if cmd is not None and session.profile.modulation == "current" else (
             cmd.governed[i].pulse_width_us if cmd is not None else 0.0)

@@ -1,0 +1,39 @@
+"""The live view's model (review 35525ed finding 23): after the session is CLOSED no intensity of the last
+command is shown (the stop sent zero); the decoder's rejected chunks are counted from the session's start,
+not the resync of the first bytes read at connect."""
+from types import SimpleNamespace
+
+from alfs.protocol.decoder import DecoderStats
+from alfs.session.loop import LoopStats
+from alfs.session.view import plain_line, view_model
+from alfs.stim.profile import load_profile
+from alfs.stim.stimulator import Setpoint
+from alfs.sim.sensor import REPO_ROOT
+
+PROFILE = load_profile(REPO_ROOT / "profiles" / "sim_participant.toml")
+
+
+def fake_session(state, errors_now, errors_at_start):
+    n = len(PROFILE.channels)
+    cmd = SimpleNamespace(governed=tuple(Setpoint(c.channel, 21.0, 300.0) for c in PROFILE.channels),
+                          governed_values=(21.0,) * n, requested=(21.0,) * n)
+    loop = SimpleNamespace(stats=LoopStats(frames=10), snapshot={}, trace=[], last_fault="", last_command=cmd)
+    link = SimpleNamespace(port="/dev/x", decoder=SimpleNamespace(stats=DecoderStats(crc_errors=errors_now)))
+    gov = SimpleNamespace(caps={c.channel: (45.0, "charge") for c in PROFILE.channels}, faults=())
+    return SimpleNamespace(loop=loop, state=state, t_start_s=1.0, record_path="r.h5", link=link,
+                           rates_hz=lambda: (80.0, 93.4, float("nan")), governor=gov, pipeline=None,
+                           profile=PROFILE, countdown_text="", supply=None, decoder_errors_at_start=errors_at_start,
+                           arm_refusals=lambda: [])
+
+
+def test_closed_session_shows_no_intensity():
+    armed = view_model(fake_session("armed", 1, 1), 5.0)
+    assert [c["governed"] for c in armed["channels"]] == [21.0] * len(PROFILE.channels)
+    closed = view_model(fake_session("closed", 1, 1), 5.0)
+    assert [c["governed"] for c in closed["channels"]] == [0.0] * len(PROFILE.channels)
+    assert "=21" not in plain_line(closed) and "AD=0" in plain_line(closed)
+
+
+def test_decoder_errors_counted_from_the_session_start():
+    assert view_model(fake_session("armed", 1, 1), 5.0)["decoder_errors"] == 0      # the resync at connect
+    assert view_model(fake_session("armed", 4, 1), 5.0)["decoder_errors"] == 3
