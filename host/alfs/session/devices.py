@@ -54,6 +54,29 @@ def effective_settings(settings, port=None, stimulator=None, no_stimulation=Fals
     return (settings.changed(changes) if changes else settings), overrides
 
 
+def load_calibration(settings, record_cls):
+    """The session file's calibration record; a file that is not one (a profile, a session file, any text
+    that is not JSON) is refused as "not a calibration record", naming the key, not as a corrupt record."""
+    path = settings.path(settings.sensor.calibration)
+    try:
+        return record_cls.load(path)
+    except ConfigError as exc:
+        if "not valid JSON" not in str(exc):
+            raise
+        what = "not JSON"
+        try:
+            import tomllib
+            with open(path, "rb") as fh:
+                fmt = tomllib.load(fh).get("format", "")
+            what = {"alfs-stim-profile": "a stimulation profile", "alfs-session": "a session file"}.get(
+                fmt, f"a TOML file (format {fmt!r})" if fmt else "a TOML file")
+        except (OSError, ValueError):
+            pass
+        raise ConfigError(f"{settings.source}: [sensor] calibration = {settings.sensor.calibration!r}: {path} is "
+                          f"not a calibration record ({what}); expected the JSON record `alfs calibrate` wrote "
+                          f"for this sensor (calibration/records/*.json)") from None
+
+
 @contextlib.contextmanager
 def open_session_devices(settings, *, port=None, stimulator=None, no_stimulation=False, record_path,
                          out=print, fault_plan=None, stream=None, session_text="", progress=True, lsl_out=False,
@@ -83,7 +106,7 @@ def open_session_devices(settings, *, port=None, stimulator=None, no_stimulation
     if not settings.sensor.calibration:
         raise ConfigError(f"{settings.source}: [sensor] calibration is required (the session works in newtons, "
                           f"with or without stimulation); to record raw counts only, use `alfs stream --record`")
-    record = CalibrationRecord.load(settings.path(settings.sensor.calibration))
+    record = load_calibration(settings, CalibrationRecord)
     spec = settings.stimulation.stimulator
     if not no_stimulation and not spec:
         raise ConfigError(f"{settings.source}: no stimulator: set [stimulation] stimulator, pass --stimulator "

@@ -1,10 +1,12 @@
 """`alfs report SESSION.h5`: the session's summary and figures like the paper's, as markdown + PNG.
 
 Figures (one PNG, three rows), over the propulsion cycle from one confirmed push onset to the next
-(time-normalised 0-100 %, mean +- sd over the complete cycles, as the paper's Fig. 8-10 show them):
-forces (tangential, radial), stimulation intensity per channel (the device's acknowledged output), and per
-muscle the voluntary activation (EMG envelope / MVC) against the controller's required activation and the
-stimulated target.
+(time-normalised 0-100 %): forces (tangential, radial; mean +- sd over the complete cycles, as the paper's
+Fig. 8-10 show them), stimulation intensity per channel (the device's acknowledged output) and per muscle the
+voluntary activation (EMG envelope / MVC) against the controller's required activation and the stimulated
+target. Intensities and activations are bounded (>= 0, activations <= 1) and skewed (zero for most of the
+cycle): their band is the median with the 10th-90th percentile range, which stays within the values that
+occurred (a mean - sd band went below 0 mA).
 """
 from __future__ import annotations
 
@@ -20,15 +22,31 @@ from alfs.session.summary import _cap_text, summary_lines
 log = logging.getLogger(__name__)
 
 
-def _band(ax, x, curves, label, color=None):
-    ok = np.all(np.isfinite(curves), axis=1)
-    curves = curves[ok]
+BAND_PERCENTILES = (10.0, 90.0)
+
+
+def band_stats(curves, spread: str = "sd"):
+    """(centre, low, high) per point of `curves` (n_cycles, n_points), cycles with a non-finite value left
+    out (None if none is left). spread "sd": mean and mean +- sd; "percentile": the median and the
+    `BAND_PERCENTILES` (within the range of the values, so never below 0 for an intensity)."""
+    curves = np.asarray(curves, float)
+    curves = curves[np.all(np.isfinite(curves), axis=1)]
     if curves.shape[0] == 0:
+        return None
+    if spread == "sd":
+        m, sd = curves.mean(axis=0), curves.std(axis=0)
+        return m, m - sd, m + sd
+    lo, hi = BAND_PERCENTILES
+    return (np.median(curves, axis=0), np.percentile(curves, lo, axis=0), np.percentile(curves, hi, axis=0))
+
+
+def _band(ax, x, curves, label, color=None, spread: str = "percentile"):
+    st = band_stats(curves, spread)
+    if st is None:
         return
-    m = curves.mean(axis=0)
-    sd = curves.std(axis=0)
+    m, lo, hi = st
     line, = ax.plot(x, m, label=label, color=color)
-    ax.fill_between(x, m - sd, m + sd, alpha=0.2, color=line.get_color())
+    ax.fill_between(x, lo, hi, alpha=0.2, color=line.get_color())
 
 
 def figure(data: SessionData, path) -> Path:
@@ -53,8 +71,8 @@ def figure(data: SessionData, path) -> Path:
         f = data.over_cycle(tk["sample_t_host_s"], np.column_stack([tk["tangential_n"], tk["radial_n"]]))
         src = "the session's causal filter"
     if f.shape[0]:
-        _band(ax, x, f[:, :, 0], "tangential")
-        _band(ax, x, f[:, :, 1], "radial")
+        _band(ax, x, f[:, :, 0], "tangential", spread="sd")
+        _band(ax, x, f[:, :, 1], "radial", spread="sd")
     ax.set_title(f"pushrim forces ({src}; mean +- sd, {n_cyc} cycles)")
     ax.set_xlabel("cycle (%)")
     ax.set_ylabel("N")
@@ -68,7 +86,7 @@ def figure(data: SessionData, path) -> Path:
             if curves.shape[0]:
                 _band(ax2, x, curves[:, :, i], f"ch {ch} {chans.get(ch, '')}")
         ax2.legend(fontsize=8, ncol=2)
-    ax2.set_title("stimulation intensity (acknowledged by the device)")
+    ax2.set_title("stimulation intensity (acknowledged by the device; median, 10-90th percentile)")
     ax2.set_xlabel("cycle (%)")
     ax2.set_ylabel("µs (pulse width)" if data.modulation == "pulse_width" else "mA")
     req = data.over_cycle(t, tk["required_activation"])
@@ -128,7 +146,8 @@ def markdown(data: SessionData, png_name: str) -> str:
     else:
         lines.append("None.")
     lines += ["", "## Over the cycle", "", f"![forces, intensities and activations over the cycle]({png_name})", "",
-              "Mean +- sd over the complete cycles (confirmed push onset to the next). Intensities are the device's "
+              "Over the complete cycles (confirmed push onset to the next): forces mean +- sd; intensities and "
+              "activations median with the 10th-90th percentile (bounded quantities). Intensities are the device's "
               "acknowledged output; activations: required by the controller, voluntary from EMG (envelope / MVC), "
               "and the stimulated target after fusion.", ""]
     return "\n".join(lines)

@@ -63,3 +63,18 @@ def test_record_path_refused_before_any_device_is_opened(tmp_path, capsys):
         assert f"--record {path}" in err and message in err, err
         assert "no-such-sensor" not in err and "Traceback" not in err
     assert existing.read_bytes() == b"x"
+
+
+def test_calibration_naming_a_profile_is_not_called_corrupt(tmp_path, capsys):
+    """Review 35525ed finding 23: `calibration = "p01.toml"` (a profile) said "the calibration record is
+    corrupt (not valid JSON ...)"."""
+    from alfs.sim.sensor import REPO_ROOT
+    f = tmp_path / "s.toml"
+    prof = REPO_ROOT / "profiles" / "sim_participant.toml"
+    f.write_text('format = "alfs-session"\nversion = 1\n[control]\nfusion = "full"\n[emg]\nenabled = false\n'
+                 f'[sensor]\nport = "/dev/alfs-no-such-sensor"\ncalibration = "{prof}"\n'
+                 f'[stimulation]\nprofile = "{prof}"\n')
+    assert alfs_main(["session", "--session", str(f), "--no-stimulation", "--record", str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "[sensor] calibration" in err and "is not a calibration record (a stimulation profile)" in err, err
+    assert "corrupt" not in err and "Traceback" not in err

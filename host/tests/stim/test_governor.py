@@ -419,3 +419,9 @@ def test_simulated_devices_are_told_apart_from_devices_that_may_be_real(clock):
         os.close(master)
         os.close(slave)
     assert "virtual bus" in simulated_device_reason(from_spec("canopen:virtual:node=5"))
+
+
+def test_the_signal_fault_message_fits_every_program():
+    """Review 35525ed finding 23: Ctrl-C in `alfs stim-check` said "Start a new session" (there is none)."""
+    text = FaultKind.signal.message("SIGINT received (Ctrl-C)")
+    assert "session" not in text.lower() and "What to do" in text and "start the program again" in text
