@@ -352,7 +352,7 @@ def account(rec_path, truth_csv, amp, device, governor) -> Accounting:
         acks = r.table("stim/acks")
         acc.writes = len(acks)
         acc.writes_unmatched = int(np.sum(acks.column("tick_index") < 0)) if len(acks) else 0
-        caps = np.array([governor.caps[ch][0] for ch in governor.channels]) if governor is not None else None
+        caps = profile_caps_ma(governor.profile, governor.limits) if governor is not None else None
         if caps is not None and len(acks):
             acc.above_cap = int(np.sum(acks.column("acknowledged_ma") > caps[None, :] + 1e-9))
         n_ch = len(governor.channels) if governor is not None else 0
@@ -378,6 +378,25 @@ def account(rec_path, truth_csv, amp, device, governor) -> Accounting:
     acc.held = int(getattr(governor, "writes_held", 0)) if governor is not None else 0
     acc.superseded = acc.commands_armed - acc.writes - acc.held
     return acc
+
+
+def profile_caps_ma(profile, limits) -> np.ndarray:
+    """Per channel of `profile` (its order), the highest current the device may deliver, recomputed from the
+    profile and the device limits by the rule of docs/stimulation.md, independently of the governor's own
+    caps (the numbers under test): current modulation min(max comfortable, max charge / pulse width, device
+    maximum); pulse-width modulation the fixed current (the width carries the intensity). Floored to the
+    device's current step (it cannot deliver a fraction of it)."""
+    out = []
+    step = float(limits.current_step_ma)
+    for c in profile.channels:
+        if profile.modulation == "current":
+            cap = min(float(c.max_comfortable_ma), float(limits.current_ma[1]))
+            if c.max_charge_uc is not None:
+                cap = min(cap, float(c.max_charge_uc) * 1000.0 / float(c.pulse_width_us))
+        else:
+            cap = min(float(c.current_ma), float(limits.current_ma[1]))
+        out.append(np.floor(cap / step + 1e-9) * step)
+    return np.array(out)
 
 
 def _text(x):

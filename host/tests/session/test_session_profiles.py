@@ -24,3 +24,16 @@ def test_every_shipped_profile_covers_the_driven_muscles_and_the_emg_map(path, f
     n = emg_channel_count(settings, profile)
     mapping, mvc = emg_map(settings, profile, set(MUSCLE_NAMES), n, profile.emg.units or "mV")
     assert sorted(mapping) == sorted(MUSCLE_NAMES) and len(mvc) == n and all(m > 0 for m in mvc)
+
+
+def test_demo_accounting_caps_are_recomputed_from_the_profile():
+    """Review 35525ed finding 9: run-demo's "0 above a cap" compared with `governor.caps`, the numbers under
+    test. The accounting's caps are recomputed from the profile; hand values from profiles/*.toml: ch 1 AD 45
+    (14 uC / 300 us = 46.7 does not bind), PD 48, PM 45 (13.5 uC / 300 us binds below 50), LBB 35, LOTB 40,
+    LATB 38; pulse-width modulation: the fixed currents."""
+    import numpy as np
+    from alfs.session.demo import profile_caps_ma
+    cur = load_profile(REPO_ROOT / "profiles" / "sim_participant.toml", REHASTIM2_LIMITS)
+    assert np.array_equal(profile_caps_ma(cur, REHASTIM2_LIMITS), [45, 48, 45, 35, 40, 38])
+    pw = load_profile(REPO_ROOT / "profiles" / "sim_participant_pulse_width.toml", REHASTIM2_LIMITS)
+    assert np.array_equal(profile_caps_ma(pw, REHASTIM2_LIMITS), [c.current_ma for c in pw.channels])
