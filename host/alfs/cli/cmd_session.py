@@ -107,6 +107,7 @@ def run(args, stream=None):
             from alfs.session.mvc import run_mvc_step
             run_mvc_step(session)
         with KeyReader() as keys, screen:
+            keys.on_resume = screen.resumed
             screen.message("session started DISARMED: press a to arm, space to pause, r to re-tare, q to stop")
             summary, reason = run_operator(session, screen, keys, duration_s=args.duration_s)
     code = session.end_signal.code if session.end_signal is not None else END_EXIT_CODES.get(session.end_kind, 0)

@@ -18,6 +18,7 @@ means for a session is `alfs.session.operator.run_operator`'s decision.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import queue
@@ -174,23 +175,45 @@ class Screen:
         self.line_interval_s = line_interval_s
         self._live = None
         self._last = -math.inf
+        self._moved = []               # (handler, its stream) of log handlers routed through the live screen
+        self._redraw = False
 
     def __enter__(self):
         if self.live:
             from rich.console import Console
             from rich.live import Live
+            before = sys.stderr
             self._live = Live(console=Console(file=self.stream), auto_refresh=False, transient=False)
             self._live.__enter__()
+            # Log lines written straight to the terminal move the cursor under the live screen, which then
+            # redraws one header lower each time ("stacked" headers): while it is live, the root logger's
+            # terminal handlers write through rich's stderr proxy (printed above the screen).
+            if sys.stderr is not before:
+                for h in logging.getLogger().handlers:
+                    if isinstance(h, logging.StreamHandler) and h.stream in (before, sys.__stderr__):
+                        self._moved.append((h, h.stream))
+                        h.setStream(sys.stderr)
         return self
 
     def __exit__(self, *exc):
+        for h, stream in self._moved:
+            h.setStream(stream)
+        self._moved = []
         if self._live is not None:
             self._live.__exit__(*exc)
             self._live = None
 
+    def resumed(self) -> None:
+        """After `fg` (SIGCONT; called from the signal handler): the shell wrote on the terminal while the
+        process was stopped, so the next update clears it and draws the screen anew."""
+        self._redraw = True
+
     def update(self, vm: dict, force: bool = False) -> None:
         now = time.monotonic()
         if self._live is not None:
+            if self._redraw:
+                self._redraw = False
+                self._live.console.clear()
             self._live.update(render(vm), refresh=True)
         elif force or now - self._last >= self.line_interval_s:
             self._last = now
@@ -234,6 +257,7 @@ class KeyReader:
         self.ended = threading.Event()
         self.end_reason = ""
         self.had_input = False
+        self.on_resume = None          # callable after SIGCONT (`fg`): the screen redraws (Screen.resumed)
 
     def __enter__(self):
         try:
@@ -302,6 +326,8 @@ class KeyReader:
 
     def _on_cont(self, signum, frame):
         self._cbreak_again()
+        if self.on_resume is not None:
+            self.on_resume()
         if callable(self._prev_cont):
             self._prev_cont(signum, frame)
 

@@ -1,6 +1,7 @@
 """The live view's model (review 35525ed finding 23): after the session is CLOSED no intensity of the last
 command is shown (the stop sent zero); the decoder's rejected chunks are counted from the session's start,
 not the resync of the first bytes read at connect."""
+import os
 from types import SimpleNamespace
 
 from alfs.protocol.decoder import DecoderStats
@@ -37,3 +38,46 @@ def test_closed_session_shows_no_intensity():
 def test_decoder_errors_counted_from_the_session_start():
     assert view_model(fake_session("armed", 1, 1), 5.0)["decoder_errors"] == 0      # the resync at connect
     assert view_model(fake_session("armed", 4, 1), 5.0)["decoder_errors"] == 3
+
+
+def _drain(fd):
+    import select
+    out = b""
+    while select.select([fd], [], [], 0.2)[0]:
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            break
+        out += chunk
+    return out
+
+
+def test_log_lines_go_through_the_live_screen_and_fg_redraws_it():
+    """Review 35525ed finding 23: log lines written straight to the terminal under the rich screen (the
+    governor's warnings at Ctrl-C) and the shell's output while stopped by Ctrl-Z left stacked header lines.
+    On a pseudo-terminal: while live, the root logger's terminal handler writes through rich's stderr proxy
+    (the line appears once, above the screen); after `resumed` (SIGCONT) the next update clears the screen."""
+    import logging
+    import sys
+    from alfs.session.view import Screen
+    master, slave = os.openpty()
+    out = os.fdopen(slave, "w")
+    before = sys.stderr
+    h = logging.StreamHandler(before)
+    root = logging.getLogger()
+    root.addHandler(h)
+    try:
+        with Screen(out, live=True) as scr:
+            assert h.stream is sys.stderr and sys.stderr is not before      # rich's proxy while live
+            logging.getLogger("alfs.test").warning("stimulation disarmed: test")
+            scr.update(view_model(fake_session("armed", 1, 1), 5.0))
+            first = _drain(master)
+            scr.resumed()
+            scr.update(view_model(fake_session("armed", 1, 1), 6.0))
+            second = _drain(master)
+        assert h.stream is before                                          # restored after the screen
+    finally:
+        root.removeHandler(h)
+        out.close()
+        os.close(master)
+    assert first.count(b"stimulation disarmed: test") == 1
+    assert b"\x1b[2J" not in first and b"\x1b[2J" in second               # cleared once, after fg
