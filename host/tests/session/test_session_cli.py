@@ -78,3 +78,20 @@ def test_calibration_naming_a_profile_is_not_called_corrupt(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "[sensor] calibration" in err and "is not a calibration record (a stimulation profile)" in err, err
     assert "corrupt" not in err and "Traceback" not in err
+
+
+def test_stimulator_on_the_sensors_port_is_refused_before_opening(tmp_path, capsys):
+    """Review 35525ed finding 12: `--stimulator rehastim2:<the sensor's port>` failed late with "the port is
+    gone ... multiple access on port?" quoting the session file's spec."""
+    from alfs.sim.sensor import REPO_ROOT
+    f = tmp_path / "s.toml"
+    rec = REPO_ROOT / "calibration" / "records" / "sim-default_example.json"
+    prof = REPO_ROOT / "profiles" / "sim_participant.toml"
+    f.write_text('format = "alfs-session"\nversion = 1\n[control]\nfusion = "full"\n[emg]\nenabled = false\n'
+                 f'[sensor]\nport = "/dev/alfs-sensor-x"\ncalibration = "{rec}"\n'
+                 f'[stimulation]\nprofile = "{prof}"\nstimulator = "rehastim2:/dev/alfs-stim-y"\n')
+    assert alfs_main(["session", "--session", str(f), "--stimulator", "rehastim2:/dev/alfs-sensor-x",
+                      "--record", str(tmp_path / "r.h5")]) == 2
+    err = capsys.readouterr().err
+    assert "--stimulator 'rehastim2:/dev/alfs-sensor-x' names the sensor's own port (/dev/alfs-sensor-x)" in err, err
+    assert "alfs-stim-y" not in err and "Traceback" not in err
