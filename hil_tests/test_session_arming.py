@@ -64,6 +64,12 @@ def test_load_during_the_start_up_retare_refuses_arming_until_a_retare_within_th
         peak_t = float(summary.split("peak |force| tangential ")[1].split(" N")[0])
         assert peak_t > 25.0, summary[-1500:]
         assert "ch 3 PM" in summary and "(cap 45 mA)" in summary, summary[-1500:]    # 13.5 uC / 300 us
+        # replay applies the in-session re-tare at the frame the session did: the decisions are the same
+        from alfs.session.replay import replay
+        with open_recording(tmp_path / "r.h5") as r:
+            assert len(r.table("session/retares")) == 1
+        rep = replay(tmp_path / "r.h5", control=control)
+        assert rep.n_ticks > 400 and rep.exact, rep.mismatches
 
 
 def test_brown_out_supply_warns_records_and_refuses_arming(tmp_path, tables, product_elf):

@@ -12,7 +12,9 @@ simulated chain). With other settings (``alfs replay --lead-ms ...``) the same r
 would have been stimulated with.
 
 Transitions out of ARMED (faults, disarm, pause) are taken from the commands' recorded state: they zero
-everything, so their exact instant between two commands does not change any governed value.
+everything, so their exact instant between two commands does not change any governed value. A recorded
+FAULT is reproduced as a fault of the re-run governor (also one latched while DISARMED, e.g. a stale force
+during the MVC step), so that the states compare equal and only an arm clears it, as live.
 """
 from __future__ import annotations
 
@@ -119,7 +121,9 @@ def replay_governor(profile, limits: DeviceLimits, watchdog_s: float, commands: 
             gov.resume()
             continue
         want = _text(commands["state"][i])
-        if want != "armed" and gov.state is armed:
+        if want == "fault" and gov.state is not GovernorState.fault:
+            _replay_fault(gov)
+        elif want != "armed" and gov.state is armed:
             gov.pause() if want == "paused" else gov.disarm("replay: recorded state " + want)
         k = int(commands["tick_index"][i])
         targets = targets_by_tick.get(k)
@@ -138,6 +142,19 @@ def replay_governor(profile, limits: DeviceLimits, watchdog_s: float, commands: 
             "governed_pulse_width_us": int(np.count_nonzero(np.any(width != rec_us, axis=1))),
             "governor_state": int(sum(1 for a, b in zip(states, commands["state"]) if a != _text(b)))}
     return out
+
+
+def _replay_fault(gov) -> None:
+    """Latch a fault in the re-run governor without its operator messages (the session logged the real one)."""
+    import logging
+    from alfs.stim.faults import FaultKind
+    glog = logging.getLogger("alfs.stim.governor")
+    was = glog.disabled
+    glog.disabled = True
+    try:
+        gov.fault(FaultKind.exception, "replay: the session's governor was in FAULT here (recorded state)")
+    finally:
+        glog.disabled = was
 
 
 def _text(x) -> str:
