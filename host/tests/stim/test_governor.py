@@ -241,11 +241,11 @@ def test_pulse_width_modulation(profile_pw, clock):
     gov, sim = make(p, clock)
     gov.arm("t")
     cmd = step(gov, clock, {"AD": 1.0, "PM": 0.51, "LOTB": 0.0})
-    ad, pm, lotb = cmd.governed
+    ad, pm, lotb = (cmd.governed[p.channel_numbers.index(ch)] for ch in (1, 3, 5))
     assert (ad.current_ma, ad.pulse_width_us) == (40.0, 300.0)     # charge cap 12 uC / 40 mA = 300 us
     assert (pm.current_ma, pm.pulse_width_us) == (42.0, 200.0)     # 100 + 0.5 * 200
     assert lotb.current_ma == 0.0                                  # zero is 0 mA, whatever the width
-    assert cmd.clamps[0].reason == "charge"
+    assert [c.reason for c in cmd.clamps if c.channel == 1] == ["charge"]
 
 
 def test_context_manager_stops_on_exception(profile, clock):
@@ -376,3 +376,52 @@ def test_the_arm_and_resume_events_carry_the_ramp_start(profile):
     gov.resume()
     ev = [e for e in gov.events if e.kind == "resume"][-1]
     assert ev.t_s == gov._ramp_t0
+
+
+# -- a simulated participant's profile on a device that may be real (review 35525ed finding 6) ---------------
+
+class _MaybeReal(SimStimulator):
+    """The in-process stimulator standing in for a driver whose device may be a real one."""
+
+    def _simulated_reason(self) -> str:
+        return ""
+
+
+def test_simulated_profile_refused_on_a_device_that_may_be_real(profile, clock):
+    assert profile.simulated                                  # profiles/sim_participant.toml says so
+    dev = _MaybeReal(clock)
+    gov = Governor(profile, dev, clock=clock, threads=False, install_exit_handlers=False)
+    with pytest.raises(ConfigError, match=r"simulated participant's \(SIM-001.*--allow-simulated-profile"):
+        gov.open()
+    assert dev.received == [] and gov.state is GovernorState.closed      # nothing reached the device
+    events = []
+    gov = Governor(profile, _MaybeReal(clock), clock=clock, threads=False, install_exit_handlers=False,
+                   simulated_profile_override="bench test, load resistors, nobody connected",
+                   on_event=events.append)
+    gov.open()
+    assert gov.state is GovernorState.disarmed
+    opened = [e for e in events if e.kind == "open"]
+    assert opened and "MAY BE REAL" in opened[0].detail and "load resistors" in opened[0].detail
+
+
+def test_simulated_devices_are_told_apart_from_devices_that_may_be_real(clock):
+    import os
+    from alfs.stim.governor import simulated_device_reason
+    from alfs.stim.rehastim2 import RehaStim2
+    from alfs.stim.stimulator import from_spec
+    assert "in-process" in simulated_device_reason(SimStimulator(clock))
+    assert simulated_device_reason(RehaStim2("/dev/null")) == ""           # a character device, not a pty
+    assert simulated_device_reason(RehaStim2("/dev/ttyUSB-alfs-none")) == ""  # missing: may be real
+    master, slave = os.openpty()
+    try:
+        assert "pseudo-terminal" in simulated_device_reason(RehaStim2(os.ttyname(slave)))
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert "virtual bus" in simulated_device_reason(from_spec("canopen:virtual:node=5"))
+
+
+def test_the_signal_fault_message_fits_every_program():
+    """Review 35525ed finding 23: Ctrl-C in `alfs stim-check` said "Start a new session" (there is none)."""
+    text = FaultKind.signal.message("SIGINT received (Ctrl-C)")
+    assert "session" not in text.lower() and "What to do" in text and "start the program again" in text
