@@ -101,7 +101,8 @@ static void stats_json(const sim_t *s, char *out, size_t len)
 			"\"sleeps\":%llu,\"wall_s\":%.3f,\"frequency_hz\":%u,\"cpu_state\":%d,"
 			"\"vcc_mv\":%u,\"resets\":%llu,\"wdt_interrupts\":%llu,\"stalled_cycles\":%llu,"
 			"\"uart\":{\"tx_bytes\":%llu,\"rx_bytes\":%llu,\"tx_dropped\":%llu,\"rx_dropped\":%llu,"
-			"\"cycles_per_byte\":%llu,\"link_up\":%d,\"link_drops\":%llu,\"lost_bytes\":%llu},\"chips\":[",
+			"\"cycles_per_byte\":%llu,\"link_up\":%d,\"link_drops\":%llu,\"lost_bytes\":%llu,"
+			"\"host_open\":%d,\"host_opens\":%llu,\"no_host_bytes\":%llu},\"chips\":[",
 			(unsigned long long)sim_time_us(s), (unsigned long long)total,
 			(unsigned long long)sleep, (unsigned long long)(total - sleep),
 			(unsigned long long)s->sleeps, now_wall_s(s), avr->frequency, avr->state,
@@ -110,7 +111,9 @@ static void stats_json(const sim_t *s, char *out, size_t len)
 			(unsigned long long)s->uart.tx_bytes, (unsigned long long)s->uart.rx_bytes,
 			(unsigned long long)s->uart.tx_dropped, (unsigned long long)s->uart.rx_dropped,
 			(unsigned long long)s->uart.cycles_per_byte, !s->uart.down,
-			(unsigned long long)s->uart.link_drops, (unsigned long long)s->uart.lost_bytes);
+			(unsigned long long)s->uart.link_drops, (unsigned long long)s->uart.lost_bytes,
+			s->uart.host_open, (unsigned long long)s->uart.host_opens,
+			(unsigned long long)s->uart.no_host_bytes);
 	for (int i = 0; i < 2 && n > 0 && (size_t)n < len; i++) {
 		const hx711_t *h = &s->chip[i];
 		const hx711_stats_t *st = &h->stats;

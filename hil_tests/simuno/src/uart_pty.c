@@ -116,7 +116,11 @@ static int open_pty(uart_pty_t *u)
 	tcsetattr(u->slave, TCSANOW, &tio);
 	fcntl(u->master, F_SETFL, fcntl(u->master, F_GETFL) | O_NONBLOCK);
 	fcntl(u->master, F_SETFD, FD_CLOEXEC);
-	fcntl(u->slave, F_SETFD, FD_CLOEXEC);
+	/* The slave is not kept: with no host holding it, reading the master fails with EIO, which is how
+	 * the bridge knows that nobody listens (the line settings stay with the pty while the master lives). */
+	close(u->slave);
+	u->slave = -1;
+	u->host_open = 0;
 	if (u->link_path[0]) {
 		unlink(u->link_path);
 		if (symlink(u->slave_path, u->link_path) < 0)
@@ -134,6 +138,7 @@ static void close_pty(uart_pty_t *u)
 	if (u->slave >= 0)
 		close(u->slave);
 	u->master = u->slave = -1;
+	u->host_open = 0;
 }
 
 int uart_pty_set_link(uart_pty_t *u, int up)
@@ -202,17 +207,32 @@ void uart_pty_poll(uart_pty_t *u)
 {
 	if (u->down)
 		return;
-	/* host -> AVR */
+	/* host -> AVR; and whether a host has the port open at all: a read of the master fails with EIO
+	 * exactly when no process holds the slave */
 	uint8_t buf[512];
 	size_t free_rx = u->rx.cap - 1 - ring_used(&u->rx);
 	if (free_rx > sizeof(buf))
 		free_rx = sizeof(buf);
+	ssize_t n = -1;
+	int present;
 	if (free_rx > 0) {
-		ssize_t n = read(u->master, buf, free_rx);
-		for (ssize_t i = 0; i < n; i++)
-			if (ring_put(&u->rx, buf[i]) < 0)
-				u->rx_dropped++;
+		n = read(u->master, buf, free_rx);
+		present = !(n < 0 && errno == EIO);
+	} else {                  /* the AVR's receive ring is full: leave the host's bytes in the pty */
+		struct pollfd pfd = { .fd = u->master, .events = POLLIN };
+		present = !(poll(&pfd, 1, 0) == 1 && (pfd.revents & POLLHUP));
 	}
+	if (present && !u->host_open)
+		u->host_opens++;
+	if (!present && u->host_open) {
+		/* the host closed the port: what it had not read is gone with it (a real tty flushes on the
+		 * last close); without this the next host would read bytes sent before it opened */
+		tcflush(u->master, TCIOFLUSH);
+	}
+	u->host_open = present;
+	for (ssize_t i = 0; i < n; i++)
+		if (ring_put(&u->rx, buf[i]) < 0)
+			u->rx_dropped++;
 	avr_irq_t *in = avr_io_getirq(u->avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
 	while (u->rx_room && ring_used(&u->rx)) {
 		uint8_t b = u->rx.buf[u->rx.tail];
@@ -220,7 +240,14 @@ void uart_pty_poll(uart_pty_t *u)
 		u->rx_bytes++;
 		avr_raise_irq(in, b);    /* may call xoff_cb, which clears rx_room */
 	}
-	/* AVR -> host */
+	/* AVR -> host. Nobody has the port open: the bytes are lost, as over a real link (an HC-05 with no
+	 * RFCOMM connection or a USB-serial bridge whose port is closed drops what the Uno sends), never
+	 * queued for the next host to find seconds of stale frames. */
+	if (!u->host_open) {
+		u->no_host_bytes += ring_used(&u->tx);
+		u->tx.head = u->tx.tail = 0;
+		return;
+	}
 	while (ring_used(&u->tx)) {
 		size_t span = ring_span(&u->tx);
 		ssize_t n = write(u->master, u->tx.buf + u->tx.tail, span);
@@ -232,7 +259,7 @@ void uart_pty_poll(uart_pty_t *u)
 
 void uart_pty_close(uart_pty_t *u)
 {
-	for (int i = 0; i < 50 && !u->down && u->master >= 0 && ring_used(&u->tx); i++) {
+	for (int i = 0; i < 50 && !u->down && u->master >= 0 && u->host_open && ring_used(&u->tx); i++) {
 		uart_pty_poll(u);
 		struct pollfd pfd = { .fd = u->master, .events = POLLOUT };
 		poll(&pfd, 1, 10);

@@ -5,7 +5,9 @@
  * byte as start + data + parity + stop bits even with parity off (11 bits at 8N1); uart_pty re-derives
  * the byte time from UBRR, U2X and UCSRC whenever the firmware writes them (8N1 at UBRR 34, U2X:
  * 10 bits * 280 cycles = 2800 cycles = 175 us per byte, as on the real Uno), so the TX rate and the
- * firmware's transmit-buffer behaviour match the hardware. Called by main.c. */
+ * firmware's transmit-buffer behaviour match the hardware. While no host has the pty open, TX bytes are
+ * dropped (counted in no_host_bytes), as a real link drops them; a host that closes the port leaves
+ * nothing behind for the next one. Called by main.c. */
 #ifndef SIMUNO_UART_PTY_H
 #define SIMUNO_UART_PTY_H
 #include <stddef.h>
@@ -20,7 +22,7 @@ typedef struct byte_ring {
 typedef struct uart_pty {
 	avr_t *avr;
 	struct avr_uart_t *uart;
-	int master, slave;        /* the harness keeps the slave open so the host may come and go */
+	int master, slave;        /* slave: -1 once configured (the harness does not hold it: see host_open) */
 	char slave_path[256];
 	char link_path[512];
 	byte_ring_t tx, rx;
@@ -29,6 +31,8 @@ typedef struct uart_pty {
 	int down;                 /* link down (control `link 0`): no pty, TX bytes are lost */
 	uint64_t link_drops, lost_bytes;
 	uint64_t cycles_per_byte; /* as corrected */
+	int host_open;            /* a host has the pty open (reading the master does not fail with EIO) */
+	uint64_t host_opens, no_host_bytes; /* opens seen; TX bytes lost while no host had the port open */
 } uart_pty_t;
 
 /* Open the pty (raw, non-blocking), optionally symlink link_path to it, and hook UART0. 0 or -1 (errno). */
