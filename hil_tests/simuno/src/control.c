@@ -4,6 +4,7 @@
 #include <stdio.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/stat.h>
 #include <sys/un.h>
 #include <unistd.h>
 #include "control.h"
@@ -26,7 +27,10 @@ int control_open(control_t *c, const char *path, control_handler_t handler, void
 	c->listen_fd = socket(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0);
 	if (c->listen_fd < 0)
 		return -1;
-	if (bind(c->listen_fd, (struct sockaddr *)&addr, sizeof(addr)) < 0 || listen(c->listen_fd, 4) < 0)
+	mode_t old = umask(0177);     /* the socket is the owner's only (0600): it drives the board's faults */
+	int bound = bind(c->listen_fd, (struct sockaddr *)&addr, sizeof(addr));
+	umask(old);
+	if (bound < 0 || listen(c->listen_fd, 4) < 0)
 		return -1;
 	return 0;
 }

@@ -52,7 +52,9 @@ int force_load_profile(force_source_t *f, const char *path, char *err, int errle
 	while (fgets(line, sizeof(line), fp)) {
 		lineno++;
 		if (lineno == 1) {
-			if (strncmp(line, "t_s,tangential_n,radial_n", 25) != 0) {
+			/* a UTF-8 byte-order mark, as spreadsheets write ("CSV UTF-8"), is not part of the header */
+			const char *head = strncmp(line, "\xEF\xBB\xBF", 3) == 0 ? line + 3 : line;
+			if (strncmp(head, "t_s,tangential_n,radial_n", 25) != 0) {
 				snprintf(err, errlen, "profile %s line 1: expected header "
 						"'t_s,tangential_n,radial_n'", path);
 				goto fail;
@@ -109,6 +111,7 @@ void force_at(const force_source_t *f, double t_s, double force_n[2])
 	}
 	const profile_point_t *p = f->points;
 	int n = f->n_points;
+	t_s -= f->t0_s;
 	if (t_s <= p[0].t_s) {
 		force_n[0] = p[0].force_n[0];
 		force_n[1] = p[0].force_n[1];

@@ -53,6 +53,7 @@ typedef struct force_source {
 	int n_points;
 	int use_profile;              /* 0 once a live force has been set */
 	double live_force_n[2];
+	double t0_s;                  /* the profile's time origin, simulated s (--profile-from-open moves it) */
 } force_source_t;
 
 /* Fill m with the documented defaults (see docs/simulator.md). */
@@ -60,7 +61,8 @@ void loadcell_defaults(loadcell_model_t *m);
 /* Load a CSV profile "t_s,tangential_n,radial_n" (header line required). On error returns -1 and
  * writes a message naming the file and line into err. */
 int force_load_profile(force_source_t *f, const char *path, char *err, int errlen);
-/* Force on both axes at time t_s: profile (linear interpolation, held outside its span) or live. */
+/* Force on both axes at time t_s: profile at t_s - t0_s (linear interpolation, held outside its span)
+ * or live. */
 void force_at(const force_source_t *f, double t_s, double force_n[2]);
 /* Volts per count at a PGA gain: 0.5*AVDD/gain/2^23. */
 double loadcell_volts_per_count(const loadcell_model_t *m, int pga_gain);

@@ -39,6 +39,8 @@ typedef struct sim {
 	FILE *truth;
 	int realtime;
 	int held;                 /* --hold: wait at reset for the `run` command */
+	int profile_from_open;    /* --profile-from-open: the profile restarts whenever a host opens the port */
+	uint64_t profile_opens;   /* host opens the profile has been restarted for */
 	double duration_s;
 	uint64_t sleep_cycles;    /* cycles the core spent in a sleep mode */
 	uint64_t sleeps;
@@ -245,6 +247,10 @@ static avr_cycle_count_t poll_cb(avr_t *avr, avr_cycle_count_t when, void *param
 	sim_t *s = param;
 	control_poll(&s->control);
 	uart_pty_poll(&s->uart);
+	if (s->profile_from_open && s->uart.host_opens != s->profile_opens) {
+		s->profile_opens = s->uart.host_opens;      /* a session opened the port: its person starts now */
+		s->force.t0_s = (double)avr->cycle / avr->frequency;
+	}
 	hx711_poll(&s->chip[0]);
 	hx711_poll(&s->chip[1]);
 	if (g_signal && !s->stop) {
@@ -456,6 +462,7 @@ static void usage(FILE *f)
 		"  --truth-log PATH      CSV of every conversion the HX711 models produced\n"
 		"  --stats-out PATH      final stats JSON also written here\n"
 		"  --profile CSV         load profile t_s,tangential_n,radial_n (linear interpolation)\n"
+		"  --profile-from-open   restart the profile whenever a host opens the port (its t_s = 0 then)\n"
 		"  --force T_N,R_N       constant force until set otherwise (default 0,0)\n"
 		"  --rates-hz A,B        HX711 conversion rates (default 80.0,93.4)\n"
 		"  --gain-counts-per-n G0,G1   load-cell gains at PGA 128 (default 4381,4297)\n"
@@ -498,6 +505,7 @@ int main(int argc, char **argv)
 		{ "micros-start-us", required_argument, 0, 'M' }, { "hold", no_argument, 0, 'H' },
 		{ "vcc-v", required_argument, 0, 'V' }, { "fault", required_argument, 0, 'F' },
 		{ "clear-mcusr", no_argument, 0, 'Z' }, { "eeprom", required_argument, 0, 'E' },
+		{ "profile-from-open", no_argument, 0, 'P' },
 		{ "help", no_argument, 0, 'h' }, { 0, 0, 0, 0 } };
 	hx711_fault_t start_fault[2] = { HX711_FAULT_NONE, HX711_FAULT_NONE };
 	s->vcc_v = 5.0;
@@ -568,6 +576,7 @@ int main(int argc, char **argv)
 			break;
 		}
 		case 'Z': s->clear_mcusr = 1; break;
+		case 'P': s->profile_from_open = 1; break;
 		case 'E': s->eeprom_path = optarg; break;
 		case 'h': usage(stdout); return 0;
 		default: usage(stderr); return 2;
@@ -583,6 +592,8 @@ int main(int argc, char **argv)
 		char err[600];
 		if (force_load_profile(&s->force, profile, err, sizeof(err)) < 0)
 			die("%s%s", err, "");
+	} else if (s->profile_from_open) {
+		die("--profile-from-open needs --profile CSV%s%s", "", "");
 	}
 
 	elf_firmware_t fw;

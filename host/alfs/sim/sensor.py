@@ -283,7 +283,11 @@ class SimulatedSensor:
     seed : int
         Noise seed (runs are reproducible).
     profile_csv : path, optional
-        Load profile ``t_s,tangential_n,radial_n`` (linear interpolation; `set_force` overrides it).
+        Load profile ``t_s,tangential_n,radial_n`` (linear interpolation; `set_force` overrides it; a
+        UTF-8 byte-order mark before the header is allowed).
+    profile_from_open : bool
+        Restart the profile (its ``t_s`` = 0) whenever a host opens the port: each session finds the
+        rim unloaded for the profile's first seconds (its re-tare), then the pushes.
     truth_log : path, optional
         CSV written by the harness with every conversion produced (docs/simulator.md).
     elf : path, optional
@@ -318,7 +322,8 @@ class SimulatedSensor:
                  seed: int = 1, profile_csv=None, truth_log=None, elf=None, binary=None,
                  duration_s: float | None = None, hold: bool = False, port_link=None,
                  micros_start_us: int | None = None, start_timeout_s: float = 10.0,
-                 faults: dict | None = None, vcc_v: float = 5.0, clear_mcusr: bool = True, eeprom=None):
+                 faults: dict | None = None, vcc_v: float = 5.0, clear_mcusr: bool = True, eeprom=None,
+                 profile_from_open: bool = False):
         self.model = model or LoadCellModel()
         if len(rates_hz) != 2 or not all(0.1 <= float(r) <= 1000 for r in rates_hz):
             raise ConfigError(f"rates_hz: expected two rates in 0.1..1000 Hz, got {rates_hz!r}")
@@ -326,6 +331,9 @@ class SimulatedSensor:
         self.realtime = bool(realtime)
         self.seed = int(seed)
         self.profile_csv = Path(profile_csv) if profile_csv else None
+        self.profile_from_open = bool(profile_from_open)
+        if self.profile_from_open and self.profile_csv is None:
+            raise ConfigError("profile_from_open needs a profile_csv")
         self.truth_log = Path(truth_log) if truth_log else None
         self.elf = Path(elf) if elf else DEFAULT_ELF
         self.binary = Path(binary) if binary else DEFAULT_BINARY
@@ -345,6 +353,8 @@ class SimulatedSensor:
         self.clear_mcusr = bool(clear_mcusr)
         self.eeprom = Path(eeprom) if eeprom else None
         self.port: str | None = None
+        self.control_path: str | None = None
+        """The harness's control socket once started (several clients may connect; docs/simulator.md)."""
         self.final_stats: dict | None = None
         self._proc: subprocess.Popen | None = None
         self._tmp: tempfile.TemporaryDirectory | None = None
@@ -380,6 +390,8 @@ class SimulatedSensor:
             cmd.append("--realtime")
         if self.profile_csv:
             cmd += ["--profile", str(self.profile_csv)]
+        if self.profile_from_open:
+            cmd.append("--profile-from-open")
         if self.truth_log:
             cmd += ["--truth-log", str(self.truth_log)]
         if self.duration_s:
@@ -421,6 +433,7 @@ class SimulatedSensor:
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self._sock.settimeout(10.0)
         self._sock.connect(control)
+        self.control_path = control
         log.info("simulated Uno on %s (firmware %s)", self.port, self.elf)
         return self
 
@@ -468,6 +481,7 @@ class SimulatedSensor:
                 self._sock.close()
                 self._sock = None
             self._proc = None
+            self.control_path = None
             _live.discard(self)
             if self.final_stats is None and self._tmp is not None:
                 path = Path(self._tmp.name) / "stats.json"
