@@ -130,16 +130,13 @@ def _device_info(link, timeout_s=IDENTIFY_WAIT_S):
     LinkError
         Nothing at all came from the device (no IDENTIFY, no SAMPLE, no STATUS) within `timeout_s`.
     """
+    from alfs.link.sensor_link import silent_port_error
+
     ident = link.wait_identify(timeout_s=timeout_s)
     if ident is None:
-        snap = link.snapshot()
-        if snap["frames_from_device"] == 0:
-            what = (f"{snap['bytes_read']} bytes but no valid frame (wrong baud rate?)" if snap["bytes_read"]
-                    and snap["decoder"]["frames_ok"] == 0 else "no frame at all, not even the STATUS the firmware "
-                    "sends every second")
-            raise LinkError(f"nothing answered on {link.port} within {timeout_s:g} s ({what}): is the sensor "
-                            f"switched on and paired, is {link.port} its port, and does it run at {link.baudrate} "
-                            f"baud (--baudrate)?")
+        silent = silent_port_error(link.snapshot(), timeout_s, link.baudrate)
+        if silent is not None:
+            raise silent
         log.warning("the sensor on %s streams but did not answer IDENTIFY: board id and firmware version unknown",
                     link.port)
         return None, "unknown", {}

@@ -132,13 +132,20 @@ class FrameBook:
         return tuple(mean_in_window(self.t_us[c], self.values[c], t0_us, t1_us) for c in (0, 1))
 
 
+IDENTIFY_WAIT_S = 2.5
+"""Seconds `_identify` waits in all (the REPLY, then the IDENTIFY frame): long enough for the STATUS
+frame the firmware sends every second, so a port where nothing at all decodes is known by then, and
+shorter than the link's 3 s stale timeout (no "reconnecting" warning before the verdict)."""
+
+
 def _identify(link, book, out):
     from alfs.protocol import CommandCode
+    end = time.monotonic() + IDENTIFY_WAIT_S
     try:
-        link.send_command(CommandCode.IDENTIFY, timeout_s=2.0)
+        link.send_command(CommandCode.IDENTIFY, timeout_s=IDENTIFY_WAIT_S / 2)
     except LinkError as exc:
-        print(f"  (no answer to IDENTIFY: {exc})", file=out)
-    end = time.monotonic() + 2.0
+        if link.snapshot()["frames_from_device"]:      # it streams but does not answer (else: the caller says)
+            print(f"  (no answer to IDENTIFY: {exc})", file=out)
     while book.identify is None and time.monotonic() < end:
         book.pump()
 
@@ -243,6 +250,7 @@ def _interactive_press(book, out):
 
 def run(args) -> int:
     from alfs.link import SensorLink
+    from alfs.link.sensor_link import silent_port_error
     from alfs.sensor_check import DEFAULT_STEPS, PressStep, summarise
 
     out = sys.stdout
@@ -269,6 +277,10 @@ def run(args) -> int:
                 sim.release()
             book = FrameBook(link)
             _identify(link, book, out)
+            silent = silent_port_error(link.snapshot(), IDENTIFY_WAIT_S, args.baudrate)
+            if silent is not None:
+                # nothing decodes: no chip verdict can be made (a fault flag travels in a frame)
+                raise silent
             ident = book.identify
             who = "no IDENTIFY answer" if ident is None else (
                 f"firmware {ident.fw_version} build {ident.build_id:08x}, board id "

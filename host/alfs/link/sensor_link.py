@@ -55,6 +55,35 @@ from alfs.protocol.frames import CommandFrame, IdentifyFrame, ReplyFrame, Sample
 log = logging.getLogger(__name__)
 
 
+def silent_port_error(snapshot: dict, waited_s: float, baudrate: int) -> LinkError | None:
+    """The error for a port on which nothing valid arrived (a `SensorLink.snapshot`), or None if a frame did.
+
+    Wrong port, wrong baud rate, the board off or unpaired, or another sketch on the Uno (not flashed
+    with the ALFS firmware) all look the same from here: bytes that never decode, or none at all. The
+    firmware sends a STATUS frame every second, so after `waited_s` >= ~1.5 s silence means one of
+    those, never a chip fault (the per-chip flags travel in frames).
+
+    Parameters
+    ----------
+    snapshot : dict
+        `SensorLink.snapshot()` after waiting.
+    waited_s : float
+        How long the caller waited for a frame, s (named in the message).
+    baudrate : int
+        The UART rate the port was opened at, baud.
+    """
+    if snapshot["frames_from_device"]:
+        return None
+    port = snapshot["port"]
+    if snapshot["bytes_read"] and snapshot["decoder"]["frames_ok"] == 0:
+        what = f"{snapshot['bytes_read']} bytes but no valid frame: wrong baud rate, or another sketch on the board?"
+    else:
+        what = "no frame at all, not even the STATUS the firmware sends every second"
+    return LinkError(f"nothing answered on {port} within {waited_s:g} s ({what}): is the sensor switched on "
+                     f"(and paired, over Bluetooth), is {port} its port, does it run at {baudrate} baud "
+                     f"(--baudrate), and is the ALFS firmware flashed (docs/bringup.md step 2)?")
+
+
 @dataclass(frozen=True, slots=True)
 class Received:
     """One frame with its times.

@@ -31,7 +31,7 @@ def test_nothing_answered_says_so(tmp_path, capsys, extra):
     out = tmp_path / "r.json"
     assert main(["calibrate", "--port", "loop://", "--yes", "--out", str(out)] + extra) == 2
     err = capsys.readouterr().err
-    assert "nothing answered on loop://" in err and "switched on and paired" in err
+    assert "nothing answered on loop://" in err and "switched on (and paired" in err and "firmware flashed" in err
     assert "--sensor-id" not in err
     assert not out.exists()
 
