@@ -12,6 +12,7 @@ import sys
 import numpy as np
 import pytest
 
+from alfs.cli import EXIT_CHECK_FAILED
 from alfs.link import SensorLink
 from alfs.protocol import (CommandCode, HealthFrame, IdentifyFrame, ReplyFrame, SampleFrame, StatusFrame,
                            encode_command, encode_set_board_id)
@@ -271,7 +272,7 @@ def test_alfs_check_sensor_names_the_fault(name):
     if "rates_hz" in kw:
         args += ["--sim-rates-hz", *map(str, kw["rates_hz"])]
     p = subprocess.run(args, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 1, p.stdout + p.stderr
+    assert p.returncode == EXIT_CHECK_FAILED == 4, p.stdout + p.stderr   # not 1: that is a bug (docs/cli.md)
     assert headline(chip, cond) in p.stdout and "FAULT" in p.stdout, p.stdout
     assert "problem(s) found" in p.stdout
 
@@ -335,7 +336,7 @@ def test_check_sensor_press_each_cell_with_a_person_at_the_terminal(product_elf)
             os.close(master)
             os.close(slave)
     text = "\n".join(lines)
-    assert p.returncode == 1, text + p.stderr.read()
+    assert p.returncode == EXIT_CHECK_FAILED, text + p.stderr.read()
     verdicts = [ln.strip() for ln in lines if ln.strip().startswith(("OK:", "FAIL:"))]
     assert len(verdicts) == 4, text
     assert verdicts[0].startswith("OK: tangential pair, cell 1: OK, the tangential chip (HX711 #0) moved +")

@@ -13,7 +13,13 @@ exit   meaning
 1      unexpected internal error (a bug): one line, and "run with -vv for the traceback"
 2      an ordinary error: bad argument or file (`alfs.errors.AlfsError`), a file or folder that
        cannot be read or written (OSError), a file that is not UTF-8 text
-130    interrupted (Ctrl-C)
+3      stopped (`alfs stim-check`; `alfs session` ended by a fault: docs/cli.md)
+4      a check ran and found problems (`alfs check-sensor`: listed above it)
+130    interrupted (Ctrl-C), also while the command is still loading
+141    standard output closed by its reader (``| head``): the command stopped writing, quietly
+       (128 + SIGPIPE, what a shell shows for a program a closed pipe ended); what it had saved
+       is kept. A command that must finish its job whatever its output (`alfs calibrate`)
+       carries on instead, and ends as it would have (`echo_tolerant`)
 =====  ======================================================================================
 """
 import argparse
@@ -22,6 +28,7 @@ import importlib
 import logging
 import os
 import pkgutil
+import select
 import sys
 import traceback
 
@@ -31,6 +38,10 @@ from alfs.errors import AlfsError
 log = logging.getLogger(__name__)
 
 EXIT_OK, EXIT_BUG, EXIT_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_CHECK_FAILED = 4
+"""`alfs check-sensor`: the checks ran and something did not pass (distinct from 1, a bug, and 2, an error)."""
+EXIT_OUTPUT_CLOSED = 141
+"""Standard output was closed by its reader (128 + SIGPIPE, 13)."""
 
 _VERBOSE_HELP = "more log output (-vv for debug and tracebacks); also accepted after the subcommand"
 
@@ -115,8 +126,64 @@ def describe_decode_error(exc: UnicodeError) -> str:
             f"save as 'CSV UTF-8')")
 
 
+# -- standard output closed by its reader (`alfs check-sensor | head -1`) ---------------------------
+_silenced = {"fd": None}
+
+
+def stdout_closed() -> bool:
+    """True when standard output is a pipe or terminal whose other end has gone (poll: POLLERR/POLLHUP),
+    or was found so before (`silence_stdout`)."""
+    if _silenced["fd"] is not None:
+        return True
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, OSError):     # replaced by a stream without a descriptor
+        return False
+    try:
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
+    except (OSError, ValueError):
+        return False
+
+
+def silence_stdout() -> None:
+    """Point standard output at /dev/null, so nothing written later (nor the interpreter's final flush)
+    fails on the closed pipe."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        fd = sys.stdout.fileno()
+        os.dup2(devnull, fd)
+        os.close(devnull)
+        _silenced["fd"] = fd
+    except (AttributeError, ValueError, OSError):
+        pass
+
+
+def echo_tolerant(*values, **kwargs) -> None:
+    """`print` for a command that must finish its job whatever happens to its output: once standard
+    output is closed by its reader, the rest goes to /dev/null and the command carries on (flushes
+    each line, so the closed pipe is seen at once)."""
+    try:
+        print(*values, **kwargs)
+        (kwargs.get("file") or sys.stdout).flush()
+    except BrokenPipeError:
+        if kwargs.get("file") not in (None, sys.stdout) or not stdout_closed():
+            raise
+        silence_stdout()
+
+
 def main(argv=None):
     """Run `alfs` with `argv` (default sys.argv[1:]); returns the exit code (table above)."""
+    _silenced["fd"] = None
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:      # Ctrl-C before the command's own handler (while modules load)
+        print("alfs: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv):
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a bad argument (argparse printed why)
@@ -134,7 +201,9 @@ def main(argv=None):
         return code
 
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()         # here, not at interpreter exit: a closed pipe is seen below
+        return code
     except AlfsError as exc:
         return fail(str(exc))
     except KeyboardInterrupt:
@@ -142,6 +211,12 @@ def main(argv=None):
         return EXIT_INTERRUPTED
     except UnicodeError as exc:
         return fail(describe_decode_error(exc))
+    except BrokenPipeError as exc:
+        if not stdout_closed():    # another pipe or socket (a simulator's): an ordinary error
+            return fail(describe_os_error(exc))
+        silence_stdout()
+        log.info("%s: standard output closed by its reader; stopped", name)
+        return EXIT_OUTPUT_CLOSED
     except OSError as exc:
         return fail(describe_os_error(exc))
     except Exception as exc:  # a bug: one line, the traceback on request

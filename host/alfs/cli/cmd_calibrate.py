@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 from alfs.cli.options import non_negative_int, port_baudrate
+from alfs.cli import echo_tolerant, stdout_closed
 from alfs.errors import ConfigError, LinkError
 
 log = logging.getLogger(__name__)
@@ -225,7 +226,7 @@ def run(args):
                                      firmware_version=fw, device_info=info,
                                      actuator=rig,
                                      record_path=args.out, report_path=args.report, force=args.force,
-                                     echo=print, files=files)
+                                     echo=echo_tolerant, files=files)
     except BaseException as exc:
         for line in files.lines(interrupted=isinstance(exc, KeyboardInterrupt)):
             print(line, file=sys.stderr)
@@ -235,7 +236,9 @@ def run(args):
             sim.stop()
         if tmp is not None:
             tmp.cleanup()
-    print(f"report: {result.report_path}")
     forced = "  (FAILED its thresholds; saved because of --force)" if not result.outcome.passed else ""
-    print(f"record: {result.record_path}{forced}")
+    # the paths are always said: on stderr when standard output was closed (`| head`)
+    where = sys.stderr if stdout_closed() else sys.stdout
+    print(f"report: {result.report_path}", file=where)
+    print(f"record: {result.record_path}{forced}", file=where)
     return 0

@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 
+from alfs.cli import EXIT_CHECK_FAILED
 from alfs.cli.options import float_range, port_baudrate, positive_float
 from alfs.errors import ConfigError, LinkError
 
@@ -29,7 +30,8 @@ def register(subparsers):
                     "each HX711's rate, noise and faults (10 SPS, DOUT stuck low/high, unplugged, saturated, "
                     "constant), then press each load cell in turn: the tool says which chip moved and with "
                     "which sign, against what the wiring must give (docs/wiring.md). Exit code 0 when "
-                    "everything passed, 1 when something did not.")
+                    "everything passed, 4 when a check did not, 2 when nothing answered on the port "
+                    "(docs/cli.md).")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--port", help="serial port or pyserial URL of the sensor (/dev/ttyACM0, /dev/rfcomm0, COM3)")
     src.add_argument("--sim", action="store_true", help="check the simulated sensor (it presses its own cells)")
@@ -312,6 +314,6 @@ def run(args) -> int:
             sim.stop()
     if problems:
         print(f"check-sensor: {len(problems)} problem(s) found (above); fix them before calibrating", file=out)
-        return 1
+        return EXIT_CHECK_FAILED
     print("check-sensor: OK", file=out)
     return 0
