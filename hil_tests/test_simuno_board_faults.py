@@ -282,6 +282,9 @@ def test_alfs_check_sensor_passes_a_good_board():
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stdout + p.stderr
     assert p.stdout.count(": OK") >= 4 and "check-sensor: OK" in p.stdout
+    # 2 press steps, where wiring.md section 6 has 4: said, so a builder is not left wondering (finding 23)
+    assert "press test: 2 steps, not the 4 of a real ALFS: the simulated board models one cell per axis" in p.stdout
+    assert p.stdout.count("step 1/2 ") == 1 and p.stdout.count("step 2/2 ") == 1
 
 
 @pytest.mark.parametrize("name", list(FAULTS))

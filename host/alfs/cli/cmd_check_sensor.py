@@ -297,6 +297,9 @@ def run(args) -> int:
             if not args.no_press:
                 if sim is not None:
                     steps = (PressStep("tangential load cell", 0), PressStep("radial load cell", 1))
+                    print(f"press test: {len(steps)} steps, not the {len(DEFAULT_STEPS)} of a real ALFS: the "
+                          f"simulated board models one cell per axis (a real one has a pair per HX711, each "
+                          f"cell pressed on its own: docs/wiring.md section 6)", file=out, flush=True)
 
                     def press(step, before):
                         force = [0.0, 0.0]

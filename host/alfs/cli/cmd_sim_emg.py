@@ -57,9 +57,14 @@ def run(args) -> int:
     from alfs.sim.emg_amplifier import (DEFAULT_CHANNELS, DEFAULT_NAME, DEFAULT_SOURCE_ID, ControlServer,
                                         EmgSignalModel, SimulatedEmgAmplifier)
 
-    channels = tuple(c.strip() for c in args.channels.split(",")) if args.channels else DEFAULT_CHANNELS
+    # given but empty ("") is a mistake, not "the default" (review 35525ed finding 23)
+    channels = tuple(c.strip() for c in args.channels.split(",")) if args.channels is not None else DEFAULT_CHANNELS
     if not all(channels) or len(set(channels)) != len(channels):
-        raise ConfigError(f"--channels: expected distinct non-empty labels, got {args.channels!r}")
+        raise ConfigError(f"--channels: expected distinct non-empty comma-separated labels such as "
+                          f"{','.join(DEFAULT_CHANNELS)}, got {args.channels!r}")
+    for flag, value in (("--name", args.name), ("--source-id", args.source_id)):
+        if value is not None and not value.strip():
+            raise ConfigError(f"{flag}: expected a non-empty LSL {flag[2:].replace('-', ' ')}, got {value!r}")
     model = EmgSignalModel(rate_hz=args.rate_hz, mvc_rms_v=args.mvc_rms_uv * 1e-6, seed=args.seed)
     amp = SimulatedEmgAmplifier(_activation(args.activation, len(channels)), name=args.name or DEFAULT_NAME,
                                 source_id=args.source_id or DEFAULT_SOURCE_ID, channels=channels, model=model)

@@ -36,6 +36,7 @@ import json
 import logging
 import os
 import select
+import shutil
 import signal
 import subprocess
 import sys
@@ -277,9 +278,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     p.description = ("Simulated RehaStim2: the device side of ScienceMode2 on a pty (give the printed port as "
                      "--stimulator rehastim2:PORT). Logs every command to a JSON-lines file; fault knobs on a "
                      "control socket (docs/stimulation.md).")
-    p.add_argument("--log", metavar="JSONL", help="event log, one JSON object per line "
-                                                  "(default: a file in a new temporary folder)")
-    p.add_argument("--control", metavar="SOCKET", help="control socket path (default: beside the log)")
+    p.add_argument("--log", metavar="JSONL", help="event log, one JSON object per line, kept after exit "
+                                                  "(default: a file in a temporary folder removed at exit)")
+    p.add_argument("--control", metavar="SOCKET", help="control socket path (default: beside the log, "
+                                                       "LOG's name with .control.sock; mode 0600)")
     p.add_argument("--link", metavar="PATH", help="also make PATH a symlink to the pty")
     from alfs.cli.options import non_negative_float
     p.add_argument("--latency-ms", type=non_negative_float, default=0.0,
@@ -299,25 +301,47 @@ def _raise_priority() -> None:
 def run(args) -> int:
     """Run the device until SIGTERM/SIGINT or `quit`; prints the port first (for `alfs sim-stimulator`)."""
     _raise_priority()
+    log_path = Path(args.log) if args.log else None
+    control_path = Path(args.control) if args.control else (control_beside(log_path) if log_path else None)
     folder = None
-    if not args.log or not args.control:
-        folder = Path(tempfile.mkdtemp(prefix="alfs-simstim-"))   # mode 0700
-    log_path = Path(args.log) if args.log else folder / "rehastim2.jsonl"
-    control_path = Path(args.control) if args.control else (folder or log_path.parent) / "control.sock"
-    dev = _DeviceProcess(log_path, control_path, Path(args.link) if args.link else None, args.latency_ms / 1000.0)
-
-    def _stop(*_):
-        dev.running = False
-    signal.signal(signal.SIGTERM, _stop)
-    signal.signal(signal.SIGINT, _stop)
-    print(dev.port, flush=True)
-    print(f"{READY_PREFIX}port={dev.port} control={control_path} log={log_path} "
-          f"watchdog_timeout_s={WATCHDOG_TIMEOUT_S}", flush=True)
+    if log_path is None or control_path is None:
+        folder = Path(tempfile.mkdtemp(prefix="alfs-simstim-"))   # mode 0700; removed at exit
+        log_path = log_path or folder / "rehastim2.jsonl"
+        control_path = control_path or folder / "control.sock"
     try:
-        dev.run()
-    except KeyboardInterrupt:
-        dev.close()
+        dev = _DeviceProcess(log_path, control_path, Path(args.link) if args.link else None,
+                             args.latency_ms / 1000.0)
+
+        def _stop(*_):
+            dev.running = False
+        signal.signal(signal.SIGTERM, _stop)
+        signal.signal(signal.SIGINT, _stop)
+        print(dev.port, flush=True)
+        print(f"{READY_PREFIX}port={dev.port} control={control_path} log={log_path} "
+              f"watchdog_timeout_s={WATCHDOG_TIMEOUT_S}", flush=True)
+        try:
+            dev.run()
+        except KeyboardInterrupt:
+            dev.close()
+    finally:
+        if folder is not None:           # the temporary folder (its log, its socket) goes with the process
+            shutil.rmtree(folder, ignore_errors=True)
     return 0
+
+
+SOCKET_PATH_MAX = 107
+"""Longest Unix socket path Linux takes (sun_path is 108 bytes with its terminating NUL)."""
+
+
+def control_beside(log_path: Path) -> Path | None:
+    """The control socket beside the log (``stim0.jsonl`` -> ``stim0.control.sock``), or None when that path
+    is too long for a Unix socket (then a temporary folder holds it)."""
+    path = log_path.with_name(log_path.stem + ".control.sock")
+    if len(os.fsencode(str(path.absolute()))) > SOCKET_PATH_MAX:
+        log.warning("the control socket cannot go beside %s (path over %d bytes): it goes in a temporary folder",
+                    log_path, SOCKET_PATH_MAX)
+        return None
+    return path
 
 
 def main(argv=None) -> int:
