@@ -37,8 +37,9 @@ def test_a_host_that_opens_late_gets_fresh_frames_only(product_elf):
         t_open_us = sim.sim_time_us()
         with SensorLink(sim.port, identify_on_connect=False) as link:
             samples = first_samples(link)
-        uart = sim.stats()["uart"]
+            uart = sim.stats()["uart"]
     assert min(f.t_us for f in samples) >= t_open_us - FRAME_SLACK_US
+    assert uart["host_open"] == 1 and uart["last_open_us"] >= t_open_us
     assert uart["no_host_bytes"] > 20 * 80 * 10        # 20 s of samples at 80 SPS (>= 10 bytes each) were lost
     assert uart["host_opens"] == 1 and uart["tx_dropped"] == 0
 
@@ -51,7 +52,7 @@ def test_a_host_that_closes_leaves_nothing_for_the_next(product_elf):
         t_reopen_us = sim.sim_time_us()
         with SensorLink(sim.port, identify_on_connect=False) as link:
             samples = first_samples(link)
-        uart = sim.stats()["uart"]
+            uart = sim.stats()["uart"]               # while the host holds the port
     assert min(f.t_us for f in samples) >= t_reopen_us - FRAME_SLACK_US
     assert uart["host_opens"] == 2 and uart["host_open"] == 1
 

@@ -64,9 +64,14 @@ def test_pushes_start_after_the_rest_counted_from_the_hosts_open(product_elf, tm
     cycle = default_cycle()
     with SimulatedSensor(elf=product_elf, realtime=False, profile_csv=csv, profile_from_open=True) as sim:
         sim.wait_sim_time_us(6_000_000)      # nobody listens for longer than the profile: it has not been used
-        t_open_us = sim.sim_time_us()
+        t_before_us = sim.sim_time_us()
         with SensorLink(sim.port, identify_on_connect=False) as link:
-            samples = _samples(link, t_open_us + int((schedule.end_s + 0.5) * 1e6))
+            samples = _samples(link, t_before_us + int((schedule.end_s + 0.5) * 1e6))
+            uart = sim.stats()["uart"]
+    # the open as the harness saw it (simulated time; fast mode runs on while the host opens the port, so
+    # a clock read before opening can be a large fraction of a second early on a loaded machine)
+    t_open_us = uart["last_open_us"]
+    assert uart["host_opens"] == 1 and t_open_us >= t_before_us
     t_s, ft, fr = _forces(samples, t_open_us)
     rest = (t_s > 0.3) & (t_s < REST_S - 0.05)
     assert rest.sum() > 100 and np.abs(ft[rest]).max() < 1.0 and np.abs(fr[rest]).max() < 1.0

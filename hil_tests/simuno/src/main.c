@@ -104,7 +104,7 @@ static void stats_json(const sim_t *s, char *out, size_t len)
 			"\"vcc_mv\":%u,\"resets\":%llu,\"wdt_interrupts\":%llu,\"stalled_cycles\":%llu,"
 			"\"uart\":{\"tx_bytes\":%llu,\"rx_bytes\":%llu,\"tx_dropped\":%llu,\"rx_dropped\":%llu,"
 			"\"cycles_per_byte\":%llu,\"link_up\":%d,\"link_drops\":%llu,\"lost_bytes\":%llu,"
-			"\"host_open\":%d,\"host_opens\":%llu,\"no_host_bytes\":%llu},\"chips\":[",
+			"\"host_open\":%d,\"host_opens\":%llu,\"no_host_bytes\":%llu,\"last_open_us\":%llu},\"chips\":[",
 			(unsigned long long)sim_time_us(s), (unsigned long long)total,
 			(unsigned long long)sleep, (unsigned long long)(total - sleep),
 			(unsigned long long)s->sleeps, now_wall_s(s), avr->frequency, avr->state,
@@ -115,7 +115,8 @@ static void stats_json(const sim_t *s, char *out, size_t len)
 			(unsigned long long)s->uart.cycles_per_byte, !s->uart.down,
 			(unsigned long long)s->uart.link_drops, (unsigned long long)s->uart.lost_bytes,
 			s->uart.host_open, (unsigned long long)s->uart.host_opens,
-			(unsigned long long)s->uart.no_host_bytes);
+			(unsigned long long)s->uart.no_host_bytes,
+			(unsigned long long)(s->uart.last_open_cycle / (avr->frequency / 1000000)));
 	for (int i = 0; i < 2 && n > 0 && (size_t)n < len; i++) {
 		const hx711_t *h = &s->chip[i];
 		const hx711_stats_t *st = &h->stats;
@@ -249,7 +250,7 @@ static avr_cycle_count_t poll_cb(avr_t *avr, avr_cycle_count_t when, void *param
 	uart_pty_poll(&s->uart);
 	if (s->profile_from_open && s->uart.host_opens != s->profile_opens) {
 		s->profile_opens = s->uart.host_opens;      /* a session opened the port: its person starts now */
-		s->force.t0_s = (double)avr->cycle / avr->frequency;
+		s->force.t0_s = (double)s->uart.last_open_cycle / avr->frequency;
 	}
 	hx711_poll(&s->chip[0]);
 	hx711_poll(&s->chip[1]);

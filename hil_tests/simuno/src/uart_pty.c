@@ -222,8 +222,10 @@ void uart_pty_poll(uart_pty_t *u)
 		struct pollfd pfd = { .fd = u->master, .events = POLLIN };
 		present = !(poll(&pfd, 1, 0) == 1 && (pfd.revents & POLLHUP));
 	}
-	if (present && !u->host_open)
+	if (present && !u->host_open) {
 		u->host_opens++;
+		u->last_open_cycle = u->avr->cycle;
+	}
 	if (!present && u->host_open) {
 		/* the host closed the port: what it had not read is gone with it (a real tty flushes on the
 		 * last close); without this the next host would read bytes sent before it opened */

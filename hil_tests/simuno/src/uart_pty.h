@@ -33,6 +33,7 @@ typedef struct uart_pty {
 	uint64_t cycles_per_byte; /* as corrected */
 	int host_open;            /* a host has the pty open (reading the master does not fail with EIO) */
 	uint64_t host_opens, no_host_bytes; /* opens seen; TX bytes lost while no host had the port open */
+	uint64_t last_open_cycle; /* simulated cycle at which the last open was seen (the poll that saw it) */
 } uart_pty_t;
 
 /* Open the pty (raw, non-blocking), optionally symlink link_path to it, and hook UART0. 0 or -1 (errno). */
