@@ -10,15 +10,18 @@ import signal
 import stat
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 from alfs.sim.rehastim2 import READY_PREFIX, control_beside
 
 
-def _start(*args):
+def _start(tmpdir, *args):
+    """The simulator with its own TMPDIR (other programs on the machine make and remove alfs-simstim-*
+    folders in /tmp at the same time)."""
+    tmpdir.mkdir(exist_ok=True)
+    env = dict(os.environ, TMPDIR=str(tmpdir))
     p = subprocess.Popen([sys.executable, "-m", "alfs", "sim-stimulator", "rehastim2", *args],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     port = p.stdout.readline().strip()
     ready = p.stdout.readline()
     assert ready.startswith(READY_PREFIX), (port, ready, p.stderr.read() if p.poll() is not None else "")
@@ -32,34 +35,31 @@ def _stop(p):
     assert p.returncode == 0, err
 
 
-def _simstim_folders():
-    return {p for p in Path(tempfile.gettempdir()).glob("alfs-simstim-*")}
-
-
 def test_control_socket_beside_the_log_and_nothing_left_behind(tmp_path):
-    before = _simstim_folders()
+    tmpdir = tmp_path / "tmp"
     log = tmp_path / "stim0.jsonl"
-    p, fields = _start("--log", str(log))
+    p, fields = _start(tmpdir, "--log", str(log))
     try:
         sock = Path(fields["control"])
         assert sock == tmp_path / "stim0.control.sock"
         assert stat.S_ISSOCK(sock.stat().st_mode) and stat.S_IMODE(sock.stat().st_mode) == 0o600
-        assert _simstim_folders() == before                  # no temporary folder for it
+        assert list(tmpdir.iterdir()) == []                  # no temporary folder for it
     finally:
         _stop(p)
     assert log.is_file() and log.read_text().strip()        # the log is kept
-    assert not sock.exists()
+    assert not sock.exists() and list(tmpdir.iterdir()) == []
 
 
-def test_without_a_log_the_temporary_folder_goes_at_exit():
-    p, fields = _start()
+def test_without_a_log_the_temporary_folder_goes_at_exit(tmp_path):
+    tmpdir = tmp_path / "tmp"
+    p, fields = _start(tmpdir)
     try:
         folder = Path(fields["log"]).parent
-        assert folder.name.startswith("alfs-simstim-") and Path(fields["control"]).parent == folder
-        assert folder.is_dir()
+        assert folder.parent == tmpdir and folder.name.startswith("alfs-simstim-")
+        assert Path(fields["control"]).parent == folder and folder.is_dir()
     finally:
         _stop(p)
-    assert not folder.exists()
+    assert not folder.exists() and list(tmpdir.iterdir()) == []
 
 
 def test_a_log_path_too_long_for_a_socket_falls_back(tmp_path):
