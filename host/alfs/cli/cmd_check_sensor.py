@@ -12,6 +12,7 @@ import sys
 import threading
 import time
 
+from alfs.cli import EXIT_CHECK_FAILED
 from alfs.cli.options import float_range, port_baudrate, positive_float
 from alfs.errors import ConfigError, LinkError
 
@@ -29,7 +30,8 @@ def register(subparsers):
                     "each HX711's rate, noise and faults (10 SPS, DOUT stuck low/high, unplugged, saturated, "
                     "constant), then press each load cell in turn: the tool says which chip moved and with "
                     "which sign, against what the wiring must give (docs/wiring.md). Exit code 0 when "
-                    "everything passed, 1 when something did not.")
+                    "everything passed, 4 when a check did not, 2 when nothing answered on the port "
+                    "(docs/cli.md).")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--port", help="serial port or pyserial URL of the sensor (/dev/ttyACM0, /dev/rfcomm0, COM3)")
     src.add_argument("--sim", action="store_true", help="check the simulated sensor (it presses its own cells)")
@@ -132,13 +134,20 @@ class FrameBook:
         return tuple(mean_in_window(self.t_us[c], self.values[c], t0_us, t1_us) for c in (0, 1))
 
 
+IDENTIFY_WAIT_S = 2.5
+"""Seconds `_identify` waits in all (the REPLY, then the IDENTIFY frame): long enough for the STATUS
+frame the firmware sends every second, so a port where nothing at all decodes is known by then, and
+shorter than the link's 3 s stale timeout (no "reconnecting" warning before the verdict)."""
+
+
 def _identify(link, book, out):
     from alfs.protocol import CommandCode
+    end = time.monotonic() + IDENTIFY_WAIT_S
     try:
-        link.send_command(CommandCode.IDENTIFY, timeout_s=2.0)
+        link.send_command(CommandCode.IDENTIFY, timeout_s=IDENTIFY_WAIT_S / 2)
     except LinkError as exc:
-        print(f"  (no answer to IDENTIFY: {exc})", file=out)
-    end = time.monotonic() + 2.0
+        if link.snapshot()["frames_from_device"]:      # it streams but does not answer (else: the caller says)
+            print(f"  (no answer to IDENTIFY: {exc})", file=out)
     while book.identify is None and time.monotonic() < end:
         book.pump()
 
@@ -243,6 +252,7 @@ def _interactive_press(book, out):
 
 def run(args) -> int:
     from alfs.link import SensorLink
+    from alfs.link.sensor_link import silent_port_error
     from alfs.sensor_check import DEFAULT_STEPS, PressStep, summarise
 
     out = sys.stdout
@@ -269,6 +279,10 @@ def run(args) -> int:
                 sim.release()
             book = FrameBook(link)
             _identify(link, book, out)
+            silent = silent_port_error(link.snapshot(), IDENTIFY_WAIT_S, args.baudrate)
+            if silent is not None:
+                # nothing decodes: no chip verdict can be made (a fault flag travels in a frame)
+                raise silent
             ident = book.identify
             who = "no IDENTIFY answer" if ident is None else (
                 f"firmware {ident.fw_version} build {ident.build_id:08x}, board id "
@@ -283,6 +297,9 @@ def run(args) -> int:
             if not args.no_press:
                 if sim is not None:
                     steps = (PressStep("tangential load cell", 0), PressStep("radial load cell", 1))
+                    print(f"press test: {len(steps)} steps, not the {len(DEFAULT_STEPS)} of a real ALFS: the "
+                          f"simulated board models one cell per axis (a real one has a pair per HX711, each "
+                          f"cell pressed on its own: docs/wiring.md section 6)", file=out, flush=True)
 
                     def press(step, before):
                         force = [0.0, 0.0]
@@ -300,6 +317,6 @@ def run(args) -> int:
             sim.stop()
     if problems:
         print(f"check-sensor: {len(problems)} problem(s) found (above); fix them before calibrating", file=out)
-        return 1
+        return EXIT_CHECK_FAILED
     print("check-sensor: OK", file=out)
     return 0
