@@ -26,8 +26,9 @@ from alfs.protocol.health import (CHIP_NAMES, ChipCondition, chip_faults, chip_l
                                   describe_supply)
 
 #: A press must move its chip by more than this many counts, and this many noise SDs, to count as a
-#: move: 2000 counts is 0.46 N with the default 1 mV/V, 50 kg cells at gain 128 (4381 counts/N),
-#: far below a finger's push, and far above the HX711's noise (38.6 counts rms, datasheet).
+#: move: 2000 counts is 0.46 N with the default 1 mV/V, 50 kg cells at gain 128 and the 4.30 V excitation of
+#: common boards (4380 counts/N, docs/calibration.md), far below a finger's push, and far above the HX711's
+#: noise (45 counts rms at 4.30 V; 38.7 on the simulated 5 V board; docs/wiring.md section 4).
 MIN_MOVE_COUNTS = 2000.0
 MIN_MOVE_SDS = 20.0
 #: The other chip may follow by up to this share of the moved chip's change (cross-talk of a
