@@ -14,6 +14,7 @@ import tempfile
 from pathlib import Path
 
 from alfs.cli.options import non_negative_int, port_baudrate
+from alfs.cli import echo_tolerant, stdout_closed
 from alfs.errors import ConfigError, LinkError
 
 log = logging.getLogger(__name__)
@@ -130,16 +131,13 @@ def _device_info(link, timeout_s=IDENTIFY_WAIT_S):
     LinkError
         Nothing at all came from the device (no IDENTIFY, no SAMPLE, no STATUS) within `timeout_s`.
     """
+    from alfs.link.sensor_link import silent_port_error
+
     ident = link.wait_identify(timeout_s=timeout_s)
     if ident is None:
-        snap = link.snapshot()
-        if snap["frames_from_device"] == 0:
-            what = (f"{snap['bytes_read']} bytes but no valid frame (wrong baud rate?)" if snap["bytes_read"]
-                    and snap["decoder"]["frames_ok"] == 0 else "no frame at all, not even the STATUS the firmware "
-                    "sends every second")
-            raise LinkError(f"nothing answered on {link.port} within {timeout_s:g} s ({what}): is the sensor "
-                            f"switched on and paired, is {link.port} its port, and does it run at {link.baudrate} "
-                            f"baud (--baudrate)?")
+        silent = silent_port_error(link.snapshot(), timeout_s, link.baudrate)
+        if silent is not None:
+            raise silent
         log.warning("the sensor on %s streams but did not answer IDENTIFY: board id and firmware version unknown",
                     link.port)
         return None, "unknown", {}
@@ -228,7 +226,7 @@ def run(args):
                                      firmware_version=fw, device_info=info,
                                      actuator=rig,
                                      record_path=args.out, report_path=args.report, force=args.force,
-                                     echo=print, files=files)
+                                     echo=echo_tolerant, files=files)
     except BaseException as exc:
         for line in files.lines(interrupted=isinstance(exc, KeyboardInterrupt)):
             print(line, file=sys.stderr)
@@ -238,7 +236,9 @@ def run(args):
             sim.stop()
         if tmp is not None:
             tmp.cleanup()
-    print(f"report: {result.report_path}")
     forced = "  (FAILED its thresholds; saved because of --force)" if not result.outcome.passed else ""
-    print(f"record: {result.record_path}{forced}")
+    # the paths are always said: on stderr when standard output was closed (`| head`)
+    where = sys.stderr if stdout_closed() else sys.stdout
+    print(f"report: {result.report_path}", file=where)
+    print(f"record: {result.record_path}{forced}", file=where)
     return 0

@@ -58,6 +58,10 @@ class AckTap(Stimulator):
     def _reenable(self, frequency_hz: float, channels: Sequence[int], timeout_s: float = 2.0) -> None:
         self.inner._reenable(frequency_hz, channels, timeout_s)
 
+    def _simulated_reason(self) -> str:
+        from alfs.stim.governor import simulated_device_reason
+        return simulated_device_reason(self.inner)
+
     def set_fault_callback(self, callback) -> None:
         super().set_fault_callback(callback)
         self.inner.set_fault_callback(callback)

@@ -9,14 +9,16 @@ On a terminal: a `rich` live screen (redrawn in place, ~10 Hz), not scrolling li
     ch muscle  intensity / cap             EMG envelope (MVC)
      1 AD      ████████░░░░  21 / 45 mA    ▆ 0.31
     fault  -
-    keys   a arm   space pause/resume   q stop
+    keys   a arm   space pause/resume   r re-tare   q stop
 
 Elsewhere (a pipe, a log): one plain line per second. Keys come from the terminal (single key presses,
-no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q"), so a test or a script
-can drive a session through a pipe.
+no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q", "r"), so a test or a
+script can drive a session through a pipe. The end of the key input is reported (`INPUT_END`): what it
+means for a session is `alfs.session.operator.run_operator`'s decision.
 """
 from __future__ import annotations
 
+import logging
 import math
 import os
 import queue
@@ -55,9 +57,8 @@ def view_model(session, now_s: float) -> dict:
     vm["frames"] = st.frames if st else 0
     vm["samples"] = list(st.samples) if st else [0, 0]
     vm["emg_chunks"] = st.emg_chunks if st else 0
-    dec = getattr(session.link, "decoder", None)
-    ds = dec.stats if dec is not None else None
-    vm["decoder_errors"] = (ds.crc_errors + ds.cobs_errors + ds.length_errors) if ds is not None else 0
+    from alfs.session.runner import decoder_errors
+    vm["decoder_errors"] = max(0, decoder_errors(session.link) - getattr(session, "decoder_errors_at_start", 0))
     vm["rates_hz"] = list(session.rates_hz()) if hasattr(session, "rates_hz") else [float("nan")] * 3
     trace = list(loop.trace) if loop is not None else []
     vm["trace_t"] = [x[1] for x in trace]
@@ -71,6 +72,8 @@ def view_model(session, now_s: float) -> dict:
     emg = session.pipeline.emg_state if session.pipeline is not None else None
     emg_map = session.pipeline.emg_muscles if session.pipeline is not None else {}
     unit = session.profile.unit if session.profile is not None else "mA"
+    if session.state == "closed":
+        cmd = None                  # stopped: zero was sent; the last command is no longer what the device does
     for i, c in enumerate(session.profile.channels):
         gov_v = cmd.governed_values[i] if cmd is not None and session.profile.modulation == "current" else (
             cmd.governed[i].pulse_width_us if cmd is not None else 0.0)
@@ -83,6 +86,11 @@ def view_model(session, now_s: float) -> dict:
                       "emg": env, "flat": flat})
     vm["channels"] = chans
     vm["countdown"] = getattr(session, "countdown_text", "")
+    sup = getattr(session, "supply", None)
+    vm["supply"] = (f"supply {sup.vcc_mv / 1000:.2f} V {sup.level.upper()}" if sup is not None and sup.level != "ok"
+                    else "")
+    refusals = session.arm_refusals() if hasattr(session, "arm_refusals") and gov is not None else []
+    vm["arming"] = ("ARMING REFUSED: " + "; ".join(r.split(":")[0] for r in refusals)) if refusals else ""
     return vm
 
 
@@ -100,6 +108,10 @@ def plain_line(vm: dict) -> str:
         parts.append("emg=" + ",".join(_f(c["emg"], "{:.2f}") for c in vm["channels"]))
     if vm["fault"]:
         parts.append("FAULT " + vm["fault"][:120])
+    if vm.get("supply"):
+        parts.append(vm["supply"])
+    if vm.get("arming"):
+        parts.append(vm["arming"][:120])
     if vm.get("countdown"):
         parts.append(vm["countdown"])
     return " | ".join(parts)
@@ -147,7 +159,10 @@ def render(vm: dict):
             t.append(" FLAT", style="bold red")
         t.append("\n")
     t.append("fault  " + (vm["fault"] or "-") + "\n", style="bold red" if vm["fault"] else "")
-    t.append("keys   a arm   space pause/resume   q stop (zero first, then the recording is closed)", style="dim")
+    if vm.get("supply") or vm.get("arming"):
+        t.append("  ".join(x for x in (vm.get("supply"), vm.get("arming")) if x) + "\n", style="bold yellow")
+    t.append("keys   a arm   space pause/resume   r re-tare   q stop (zero first, then the recording is closed)",
+             style="dim")
     return t
 
 
@@ -160,23 +175,45 @@ class Screen:
         self.line_interval_s = line_interval_s
         self._live = None
         self._last = -math.inf
+        self._moved = []               # (handler, its stream) of log handlers routed through the live screen
+        self._redraw = False
 
     def __enter__(self):
         if self.live:
             from rich.console import Console
             from rich.live import Live
+            before = sys.stderr
             self._live = Live(console=Console(file=self.stream), auto_refresh=False, transient=False)
             self._live.__enter__()
+            # Log lines written straight to the terminal move the cursor under the live screen, which then
+            # redraws one header lower each time ("stacked" headers): while it is live, the root logger's
+            # terminal handlers write through rich's stderr proxy (printed above the screen).
+            if sys.stderr is not before:
+                for h in logging.getLogger().handlers:
+                    if isinstance(h, logging.StreamHandler) and h.stream in (before, sys.__stderr__):
+                        self._moved.append((h, h.stream))
+                        h.setStream(sys.stderr)
         return self
 
     def __exit__(self, *exc):
+        for h, stream in self._moved:
+            h.setStream(stream)
+        self._moved = []
         if self._live is not None:
             self._live.__exit__(*exc)
             self._live = None
 
+    def resumed(self) -> None:
+        """After `fg` (SIGCONT; called from the signal handler): the shell wrote on the terminal while the
+        process was stopped, so the next update clears it and draws the screen anew."""
+        self._redraw = True
+
     def update(self, vm: dict, force: bool = False) -> None:
         now = time.monotonic()
         if self._live is not None:
+            if self._redraw:
+                self._redraw = False
+                self._live.console.clear()
             self._live.update(render(vm), refresh=True)
         elif force or now - self._last >= self.line_interval_s:
             self._last = now
@@ -192,19 +229,35 @@ class Screen:
 
 
 KEY_NAMES = {"a": "arm", " ": "pause", "space": "pause", "p": "pause", "q": "stop", "\x03": "stop",
-             "\x04": "stop"}
+             "\x04": "stop", "r": "retare"}
+
+INPUT_END = "input_end"
+"""What `KeyReader.get` returns once, when the key input ended (EOF, a read error, a hang-up): the
+operator's stop key is gone. `alfs.session.operator.run_operator` decides what that means."""
 
 
 class KeyReader:
-    """Operator keys on a queue: single key presses from a terminal (cbreak mode, restored at exit), or one
-    key per line from a pipe ("a", "space", "q"; a line "wait 2.5" waits 2.5 s before the next key, for
-    scripts). End of input on a pipe is not a stop: the session runs on until its duration or `q`."""
+    """Operator keys on a queue: single key presses from a terminal (cbreak mode, restored at exit and
+    while the process is suspended by Ctrl-Z, set again after `fg`), or one key per line from a pipe
+    ("a", "space", "q", "r"; a line "wait 2.5" waits 2.5 s before the next key, for scripts).
+
+    The end of the input (EOF on a pipe whose writer closed it or died, EOF or an error on the terminal
+    after a hang-up) is reported: `get` returns `INPUT_END` once, after every key read before it, and
+    `end_reason` says what happened. A stdin that cannot be read at all (none, or closed) ends at once
+    the same way: `had_input` tells the two apart."""
 
     def __init__(self, stream=None):
         self.stream = stream if stream is not None else sys.stdin
         self.keys: queue.Queue = queue.Queue()
         self._thread = None
         self._old = None
+        self._fd = None
+        self._prev_tstp = None
+        self._prev_cont = None
+        self.ended = threading.Event()
+        self.end_reason = ""
+        self.had_input = False
+        self.on_resume = None          # callable after SIGCONT (`fg`): the screen redraws (Screen.resumed)
 
     def __enter__(self):
         try:
@@ -215,8 +268,10 @@ class KeyReader:
             import termios
             import tty as tty_mod
             fd = self.stream.fileno()
+            self._fd = fd
             self._old = termios.tcgetattr(fd)
             tty_mod.setcbreak(fd)
+            self._install_job_control()
             target = self._read_tty
         else:
             target = self._read_lines
@@ -225,23 +280,92 @@ class KeyReader:
         return self
 
     def __exit__(self, *exc):
+        self._remove_job_control()
         if self._old is not None:
             import termios
-            termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._old)
+            try:
+                termios.tcsetattr(self._fd, termios.TCSADRAIN, self._old)
+            except (OSError, ValueError):      # the terminal is gone (hang-up): nothing to restore
+                pass
             self._old = None
+
+    # -- Ctrl-Z and fg on a terminal -------------------------------------------------------------------------
+    def _install_job_control(self):
+        """SIGTSTP: the terminal back to its own mode, then the previous handler (the governor's zeroes the
+        stimulator and suspends); SIGCONT: cbreak again, so that single keys work after `fg` without Enter."""
+        import signal
+        if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGTSTP"):
+            return
+        self._prev_tstp = signal.getsignal(signal.SIGTSTP)
+        self._prev_cont = signal.getsignal(signal.SIGCONT)
+        signal.signal(signal.SIGTSTP, self._on_tstp)
+        signal.signal(signal.SIGCONT, self._on_cont)
+
+    def _remove_job_control(self):
+        import signal
+        if self._prev_tstp is not None:
+            signal.signal(signal.SIGTSTP, self._prev_tstp)
+            signal.signal(signal.SIGCONT, self._prev_cont)
+            self._prev_tstp = self._prev_cont = None
+
+    def _on_tstp(self, signum, frame):
+        import signal
+        import termios
+        if self._old is not None:
+            try:
+                termios.tcsetattr(self._fd, termios.TCSADRAIN, self._old)
+            except (OSError, ValueError):
+                pass
+        prev = self._prev_tstp
+        if callable(prev):
+            prev(signum, frame)
+        elif prev != signal.SIG_IGN:
+            from alfs.stim.governor import suspend_process
+            suspend_process()
+        self._cbreak_again()
+
+    def _on_cont(self, signum, frame):
+        self._cbreak_again()
+        if self.on_resume is not None:
+            self.on_resume()
+        if callable(self._prev_cont):
+            self._prev_cont(signum, frame)
+
+    def _cbreak_again(self):
+        if self._old is None:
+            return
+        import tty as tty_mod
+        try:
+            tty_mod.setcbreak(self._fd)
+        except (OSError, ValueError):
+            pass
+
+    # -- readers ---------------------------------------------------------------------------------------------
+    def _end(self, reason: str) -> None:
+        if self.ended.is_set():
+            return
+        self.end_reason = reason
+        self.ended.set()
+        self.keys.put(INPUT_END)
 
     def _read_tty(self):
         try:
             fd = self.stream.fileno()
-        except (OSError, ValueError):
+        except (OSError, ValueError) as exc:
+            self._end(f"the terminal cannot be read ({exc})")
             return
         while True:
             try:
                 ch = os.read(fd, 1).decode(errors="ignore")
-            except OSError:
+            except InterruptedError:
+                continue
+            except OSError as exc:
+                self._end(f"the terminal is gone ({exc.strerror or exc}: hung up or closed)")
                 return
             if not ch:
+                self._end("the terminal closed (end of input)")
                 return
+            self.had_input = True
             name = KEY_NAMES.get(ch.lower())
             if name:
                 self.keys.put(name)
@@ -249,14 +373,19 @@ class KeyReader:
     def _read_lines(self):
         try:
             self._lines()
-        except (OSError, ValueError, AttributeError) as exc:     # no usable stdin (a daemon, pytest): no keys
+        except (OSError, ValueError, AttributeError) as exc:     # no usable stdin (a daemon, pytest)
             import logging
             logging.getLogger(__name__).info("no operator keys from stdin: %s", exc)
+            self._end(f"stdin cannot be read ({exc})" if not self.had_input else f"reading stdin failed ({exc})")
+            return
+        self._end("stdin closed: the program or pipe sending the keys ended" if self.stream is not None
+                  else "no stdin")
 
     def _lines(self):
         if self.stream is None:
             return
         for line in self.stream:
+            self.had_input = True
             word = line.rstrip("\n")
             if word.strip().startswith("wait"):
                 try:
