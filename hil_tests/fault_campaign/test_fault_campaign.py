@@ -39,8 +39,6 @@ XFAIL = {
                                       "the ack; a device that refuses them keeps stimulating at the last level",
     ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
                                    "device silent, so zero comes ~155 ms after the silence (budget 100 ms)",
-    ("host_stop_key", None): "session: run_operator polls the keys every 0.2 s, so q zeroes up to ~200 ms after "
-                             "it is pressed (budget 100 ms)",
     ("sensor_bt_drop", None): "session: the stale_force message does not say the link dropped, though "
                               "SensorLink knows (its outage); the operator is told 'is the sensor on and in range?'",
     ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "

@@ -31,6 +31,9 @@ def run_operator(session, screen, keys=None, duration_s: float | None = None, au
     session : alfs.session.runner.LiveSession (started)
     screen : alfs.session.view.Screen (entered)
     keys : alfs.session.view.KeyReader or None
+        Its ``on_stop`` is set to `LiveSession.stop_now`: the stop key zeroes from the reader's thread the
+        moment it is read; the loop waits on its queue (``wait``) between periods, so every key is handled
+        when it comes, not at the next period (no busy polling: the period only paces the view).
     duration_s : float or None
         End after this long (None: until `q` or Ctrl-C).
     auto_arm_s : float or None
@@ -39,7 +42,7 @@ def run_operator(session, screen, keys=None, duration_s: float | None = None, au
     before_stop : callable, optional
         Called once before the stop when the session ends normally (the demo freezes its simulators there).
     during : callable(session, elapsed_s), optional
-        Called every period (tests and scripted runs).
+        Called every period and after every key (tests and scripted runs).
     keys_end : {"stop", "warn"}
         What the end of the key input (`alfs.session.view.INPUT_END`: the pipe closed, the terminal hung up)
         means. "stop" (`alfs session`): the operator has lost the stop key, so while stimulation is armed or
@@ -59,10 +62,17 @@ def run_operator(session, screen, keys=None, duration_s: float | None = None, au
     session.end_kind = "duration"
     session.end_signal = None
     armed_once = False
+    if keys is not None and hasattr(keys, "on_stop") and hasattr(session, "stop_now"):
+        # q zeroes from the key reader's thread the moment it is read (issue 12: within 100 ms of the press);
+        # this loop then ends the session in order
+        keys.on_stop = lambda: session.stop_now("operator pressed q")
+    wait = getattr(keys, "wait", None)
+    next_key = None
     try:
         while True:
             now = clock()
-            key = keys.get() if keys is not None else None
+            key = next_key if next_key is not None else (keys.get() if keys is not None else None)
+            next_key = None
             if key == "stop":
                 reason = "operator pressed q"
                 session.end_kind = "operator"
@@ -123,7 +133,10 @@ def run_operator(session, screen, keys=None, duration_s: float | None = None, au
                 reason = "the session loop ended"
                 session.end_kind = "loop_ended"
                 break
-            time.sleep(period_s)
+            if wait is not None:
+                next_key = wait(period_s)       # wakes at once when a key is read, else after the period
+            else:
+                time.sleep(period_s)
     except KeyboardInterrupt:
         reason = "Ctrl-C"
         session.end_kind = "interrupt"

@@ -584,6 +584,13 @@ class LiveSession:
         return self.governor.state.value if self.governor is not None else "acquisition"
 
     # -- stop ------------------------------------------------------------------------------------------------
+    def stop_now(self, reason: str) -> None:
+        """Zero stimulation at once (any thread: the key reader calls it the moment q is read): disarm while
+        armed or paused. The orderly `stop` follows from the operator's loop."""
+        gov = self.governor
+        if gov is not None and gov.state.value in ("armed", "paused"):
+            gov.disarm(reason)
+
     def quiesce(self, reason: str) -> None:
         """The end is coming and the inputs will stop on purpose: zero stimulation now (disarm), then keep
         recording what is in flight without calling the stopping inputs a fault (an event says so)."""

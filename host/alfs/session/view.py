@@ -258,6 +258,7 @@ class KeyReader:
         self.end_reason = ""
         self.had_input = False
         self.on_resume = None          # callable after SIGCONT (`fg`): the screen redraws (Screen.resumed)
+        self.on_stop = None            # callable(): run in the reader thread the moment the stop key is read
 
     def __enter__(self):
         try:
@@ -368,7 +369,7 @@ class KeyReader:
             self.had_input = True
             name = KEY_NAMES.get(ch.lower())
             if name:
-                self.keys.put(name)
+                self._key(name)
 
     def _read_lines(self):
         try:
@@ -395,10 +396,29 @@ class KeyReader:
                 continue
             name = KEY_NAMES.get(word if word == " " else word.strip().lower())
             if name:
-                self.keys.put(name)
+                self._key(name)
+
+    def _key(self, name: str) -> None:
+        """A key read: the stop key first goes straight to `on_stop` (zero at once, from this thread: the
+        operator's loop may be drawing the screen), then every key is queued for `get`/`wait`."""
+        if name == "stop" and self.on_stop is not None:
+            try:
+                self.on_stop()
+            except Exception:
+                logging.getLogger(__name__).exception("the stop key's immediate stop failed (the operator's loop "
+                                                      "stops the session when it reads the key)")
+        self.keys.put(name)
 
     def get(self):
         try:
             return self.keys.get_nowait()
+        except queue.Empty:
+            return None
+
+    def wait(self, timeout_s: float):
+        """The next key, waiting up to `timeout_s` for it (None if none came): the operator's loop sleeps here,
+        so it wakes the moment a key is read rather than at its next period."""
+        try:
+            return self.keys.get(timeout=max(0.0, float(timeout_s)))
         except queue.Empty:
             return None
