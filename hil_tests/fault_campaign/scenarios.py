@@ -184,7 +184,7 @@ EMG = [
              r"(?i)flat|electrode", restore=emg_unflat, hold_s=1.0, recovery=True,
              detection="peak-to-peak < 1 uV over flat_window_s"),
     Scenario("emg_clock_jump", "EMG: the stream's clock jumps (+5 s)", "emg", emg_clock_jump,
-             ("emg_source_changed", "emg_invalid", "stale_emg"),
+             ("emg_clock", "emg_source_changed", "emg_invalid", "stale_emg"),
              r"(?i)clock|time", restore=emg_clock_back, hold_s=0.6, recovery=True,
              detection="EMG source: sample times vs arrival"),
     Scenario("emg_impostor", "EMG: a second outlet with the same name and source id appears", "emg",

@@ -31,8 +31,6 @@ XFAIL = {
                                 "~250 ms after it stopped (budget 100 ms)",
     ("emg_channel_flat", None): "session: a flat channel is only called flat after flat_window_s = 0.5 s "
                                 "(budget 100 ms)",
-    ("emg_clock_jump", None): "session/rec: an EMG clock jump is only a 'clock_jump' condition, not in "
-                              "EMG_FAULT_CONDITIONS: stimulation goes on with misaligned EMG, no fault",
     ("emg_impostor", None): "rec: LslEmgSource notices a second outlet with the same name and source id only "
                             "after ~1.3 s (resolver period); budget 100 ms",
     ("stim_nack_burst", "rehastim2"): "stim: RehaStim2.stop() writes zero + StopChannelListMode without awaiting "

@@ -42,7 +42,7 @@ log = logging.getLogger(__name__)
 #: replay reproduces).
 EMG_FAULT_CONDITIONS = {"lost": "emg_lost", "source_changed": "emg_source_changed",
                         "impostor": "emg_source_changed", "clock_reset": "emg_source_changed",
-                        "overflow": "emg_overflow"}
+                        "clock_jump": "emg_clock", "overflow": "emg_overflow"}
 
 
 @dataclass

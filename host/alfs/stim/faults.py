@@ -60,6 +60,13 @@ class FaultKind(Enum):
         "and source id, or the amplifier's clock was reset (its software restarted).",
         "Make sure only this participant's amplifier publishes that stream name and source id (stop the other "
         "outlet), then restart the session.")
+    emg_clock = (
+        "emg_clock",
+        "The EMG stream's sample times no longer match when the samples arrive (the amplifier's clock jumped "
+        "or its clock offset is wrong): its EMG would be matched to the wrong moments of the push.",
+        "Check the amplifier's software and the clocks of its machine and this one (no clock change during a "
+        "session); re-arm once the session shows the EMG times consistent again (event emg_clock_jump_end), "
+        "restart the amplifier's software if it does not recover.")
     emg_overflow = (
         "emg_overflow",
         "The session could not read the EMG fast enough and EMG chunks were dropped.",

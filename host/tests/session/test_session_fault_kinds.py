@@ -19,11 +19,12 @@ def test_every_kind_says_what_happened_and_what_to_do():
         assert m.startswith(k.summary) and "detail of this one." in m and m.endswith(k.action)
     # the precise kinds do not tell the operator that nothing arrived: something did, and it was wrong
     for k in (FaultKind.emg_flat, FaultKind.emg_invalid, FaultKind.emg_source_changed, FaultKind.emg_lost,
-              FaultKind.force_invalid, FaultKind.emg_overflow):
+              FaultKind.force_invalid, FaultKind.emg_overflow, FaultKind.emg_clock):
         assert "No fresh" not in k.summary and "no fresh" not in k.summary, k
     assert "flat" in FaultKind.emg_flat.summary and "electrode" in FaultKind.emg_flat.action
     assert "another outlet" in FaultKind.emg_source_changed.summary
     assert "check-sensor" in FaultKind.force_invalid.action
+    assert "clock" in FaultKind.emg_clock.summary and "re-arm" in FaultKind.emg_clock.action
 
 
 class _Gov:
@@ -77,6 +78,7 @@ class _Emg:
                                              ("impostor", FaultKind.emg_source_changed),
                                              ("source_changed", FaultKind.emg_source_changed),
                                              ("clock_reset", FaultKind.emg_source_changed),
+                                             ("clock_jump", FaultKind.emg_clock),
                                              ("overflow", FaultKind.emg_overflow)])
 def test_emg_source_conditions_are_their_own_faults(condition, kind):
     gov, sink = _Gov(), _Sink()
