@@ -37,8 +37,6 @@ XFAIL = {
                                       "the ack; a device that refuses them keeps stimulating at the last level",
     ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
                                    "device silent, so zero comes ~155 ms after the silence (budget 100 ms)",
-    ("sensor_bt_drop", None): "session: the stale_force message does not say the link dropped, though "
-                              "SensorLink knows (its outage); the operator is told 'is the sensor on and in range?'",
     ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "
                                         "reported as stimulator_corrupt, whose summary tells the operator 'a reply "
                                         "was garbled (checksum or length wrong)'",

@@ -182,10 +182,26 @@ class SessionLoop:
             self._last_check_s = now
             f = self.pipeline.check(now)
             if f is not None and not self.ending:
-                self._fault(f.kind, f.message, now, "session")
+                message = f.message
+                if f.kind == "stale_force":
+                    message = self._link_cause(message, now)
+                self._fault(f.kind, message, now, "session")
             self._emg_conditions(now)
             self._poll_ack(now)
         return n
+
+    def _link_cause(self, message: str, now: float) -> str:
+        """A stale force's message, told why when the sensor link knows: its port was closed (an outage in
+        progress: the Bluetooth link dropped, the sensor's port vanished), instead of only asking whether the
+        sensor is on and in range. The pipeline's own message is kept (replay reproduces it) up to its
+        question."""
+        cur = getattr(self.link, "current_outage", None)
+        if cur is None:
+            return message
+        head = message.split(": is the sensor on and in range?")[0]
+        return (f"{head}: the Bluetooth link to the sensor dropped (no data for {1e3 * cur.duration_s(now):.0f} ms, "
+                f"{cur.reason}): is the sensor out of range, its battery flat, or its pairing lost? The session "
+                f"reconnects by itself when the sensor is back")
 
     def _drain_emg(self):
         """Record every chunk as it arrives; give them to the pipeline in batches of >= `emg_batch_samples`."""
