@@ -174,7 +174,8 @@ SENSOR = [
 ]
 SENSOR_RESET = Scenario(
     "sensor_reset", "Sensor: the board resets mid-session (watchdog reboot, sequence restart)", "sensor",
-    watchdog_reset, ("stale_force",), r"(?i)reset|reboot|restart|force|sensor", hold_s=2.6, recovery=True,
+    watchdog_reset, ("stale_force", "sensor_reset"), r"(?i)reset|reboot|restart|force|sensor", hold_s=2.6,
+    recovery=True,
     detection="no sample for stale_ms; new IDENTIFY")
 
 EMG = [

@@ -40,8 +40,6 @@ XFAIL = {
     ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "
                                         "reported as stimulator_corrupt, whose summary tells the operator 'a reply "
                                         "was garbled (checksum or length wrong)'",
-    ("sensor_reset", None): "session: a sensor reboot (new IDENTIFY, sequence restart) is not reported: the "
-                            "recording holds no event naming it",
 }
 
 

@@ -31,7 +31,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from alfs.protocol.frames import SampleFrame
+from alfs.protocol import constants as C
+from alfs.protocol.frames import IdentifyFrame, ReplyFrame, SampleFrame, StatusFrame
 from alfs.session.emg_stage import NO_PULSES, PulseTrain
 from alfs.session.faults import NO_FAULTS, FaultInjector, InjectedFault
 
@@ -123,6 +124,11 @@ class SessionLoop:
         self._pending_offset = None           # (offset_counts, drift_n) to convert with from the next sample on
         self._offset_lock = threading.Lock()
         self.on_health = None                 # callable(health_frame, t_host_s): the supply monitor
+        self.expected_board_id = None         # the board id the session's calibration is for (a reboot checks it)
+        self.on_sensor_reboot = None          # callable(identify_frame, same_board: bool): the session's arming
+        self.sensor_reboots = 0
+        self._after_identify_reply = False    # the previous frame was the REPLY to an IDENTIFY command
+        self._reset_cause_pending = False     # a reboot seen: the next STATUS's reset cause is recorded
 
     def set_offset_counts(self, offset_counts, drift_n) -> None:
         """A re-tare's new offset: applied by the loop thread before the next sample, and recorded with that
@@ -249,6 +255,15 @@ class SessionLoop:
     def _frame(self, rx):
         f = rx.frame
         now = self.clock()
+        answer, self._after_identify_reply = self._after_identify_reply, (
+            isinstance(f, ReplyFrame) and f.code == C.CommandCode.IDENTIFY)
+        if isinstance(f, IdentifyFrame) and not answer:
+            self._sensor_rebooted(f, rx, now)
+        elif isinstance(f, StatusFrame) and self._reset_cause_pending:
+            self._reset_cause_pending = False
+            from alfs.protocol import describe_reset_cause
+            self._event("condition", "sensor_reset_cause", f"the sensor's reset cause: "
+                        f"{describe_reset_cause(f.reset_cause)}", "sensor", now)
         if isinstance(f, SampleFrame) and self.injector.check("force_drop", now) is not None:
             return                          # as if it never arrived: not recorded, not processed
         idx = self._frame_index
@@ -298,6 +313,32 @@ class SessionLoop:
         if math.isfinite(d.tangential_n):
             self.trace.append((d.t_decision_s, d.tangential_n, d.radial_n, d.phase_pct))
         self.snapshot = {"decision": d, "t_s": now}
+
+    def _sensor_rebooted(self, f, rx, now):
+        """An IDENTIFY frame that does not answer an IDENTIFY command is the one the firmware sends at boot
+        (the rule of `alfs.link.sensor_link`): the sensor rebooted under the session. A fault (zero, latched;
+        `sensor_reset`): its first samples may still settle, its clock and sequence restart, and a reboot means
+        a hung firmware (watchdog) or a failing supply (brown-out) that may strike again mid-push; the operator
+        re-arms once the trace is live (the calibration offsets are the host's: still valid). Another board
+        id than the calibration's is said in the message and refuses arming (`on_sensor_reboot`)."""
+        self.sensor_reboots += 1
+        self._reset_cause_pending = True
+        same = self.expected_board_id is None or int(f.board_id) == int(self.expected_board_id)
+        msg = (f"the sensor rebooted (its boot IDENTIFY came unasked at {rx.rx_host_s:.3f} s, connection "
+               f"{rx.connection}: firmware {f.fw_version}, board {f.board_id:08x}, reboot {self.sensor_reboots} of "
+               f"the session)")
+        if not same:
+            msg += (f"; ANOTHER BOARD than the calibration's ({int(self.expected_board_id):08x}): arming is refused, "
+                    f"restart the session with this board's calibration record")
+        self._event("condition", "sensor_reboot", msg, "sensor", now)
+        if self.on_sensor_reboot is not None:
+            try:
+                self.on_sensor_reboot(f, same)
+            except Exception:
+                log.exception("on_sensor_reboot failed")
+        if not self.ending:
+            self._raised.discard("sensor_reset")          # each reboot is reported
+            self._fault("sensor_reset", msg, now, "sensor")
 
     def _command(self, d, now):
         gov = self.governor

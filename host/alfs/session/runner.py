@@ -289,6 +289,8 @@ class LiveSession:
                                 outlets=self.outlets)
         self.loop.set_first_frame_index(len(tee.kept))
         self.loop.on_health = self._on_health
+        self.loop.expected_board_id = int(identify.board_id) if identify is not None else None
+        self.loop.on_sensor_reboot = self._on_sensor_reboot
         if self.emg is not None:
             self.loop.emg_batch_samples = max(1, int(round(self.settings.emg.batch_ms / 1e3 * emg_rate)))
             if hasattr(self.emg, "min_chunk_s"):     # the inlet thread wakes per half batch, not per LSL chunk
@@ -582,6 +584,14 @@ class LiveSession:
     @property
     def state(self) -> str:
         return self.governor.state.value if self.governor is not None else "acquisition"
+
+    def _on_sensor_reboot(self, identify, same_board: bool) -> None:
+        """The loop saw the sensor reboot: say it on the screen; another board refuses arming to the end."""
+        if not same_board:
+            self._arm_blocks["board"] = (f"the sensor rebooted as another board ({identify.board_id:08x}) than the "
+                                         f"calibration record's: restart the session with that board's record")
+        self.out(f"SENSOR REBOOTED (board {identify.board_id:08x}, firmware {identify.fw_version}): stimulation "
+                 f"stopped (sensor_reset); check its battery; re-arm once the force trace is live")
 
     # -- stop ------------------------------------------------------------------------------------------------
     def stop_now(self, reason: str) -> None:

@@ -71,6 +71,14 @@ class FaultKind(Enum):
         "emg_overflow",
         "The session could not read the EMG fast enough and EMG chunks were dropped.",
         "The host is overloaded: close other programs, then restart the session.")
+    sensor_reset = (
+        "sensor_reset",
+        "The pushrim sensor restarted during the session (it sent its boot identification unasked: a watchdog "
+        "or brown-out reset, or its supply was interrupted); its sample numbers and clock started again.",
+        "Check the sensor's battery and supply connector (a brown-out reset means a weak battery: charge or "
+        "replace it); the next event names the reset's cause. The calibration stays valid (its zero offsets "
+        "are kept by the host across the reboot): re-arm once the force trace is live. If it repeats, end the "
+        "session and check the board with `alfs check-sensor`.")
     controller_error = (
         "controller_error",
         "The controller failed to produce activations.",
