@@ -48,7 +48,7 @@ def arm_and_wait_for_stimulation(rig, child, timeout_s=45.0):
         try:
             return rig.wait_stimulating(3.0)
         except TimeoutError:
-            if child.lines and "| FAULT |" in child.lines[-1]:
+            if any("| FAULT |" in x for x in child.lines[-2:]):      # the status line, then the fault's
                 child.key("a")
     raise AssertionError(f"the device never stimulated; output:\n{child.text[-3000:]}\n{child.err[-2000:]}")
 

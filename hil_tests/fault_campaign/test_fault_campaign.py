@@ -183,8 +183,6 @@ def test_fault_scenario(campaign_runs, sc, stim):
         assert r.resumed_after_rearm, "stimulation did not resume after the operator re-armed"
 
 
-@pytest.mark.xfail(strict=True, reason="session: the plain view cuts the fault line at 120 characters, so the "
-                                       "operator never sees 'What to do:' when stdout is not a terminal")
 def test_plain_screen_tells_what_to_do(campaign_runs):
     sc = next(s for s in S.shared_plan("rehastim2") if s.name == "host_tick_exception")
     r = campaign_runs.result(sc, "rehastim2")

@@ -11,8 +11,9 @@ On a terminal: a `rich` live screen (redrawn in place, ~10 Hz), not scrolling li
     fault  -
     keys   a arm   space pause/resume   r re-tare   q stop
 
-Elsewhere (a pipe, a log): one plain line per second. Keys come from the terminal (single key presses,
-no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q", "r"), so a test or a
+Elsewhere (a pipe, a log): one plain line per second (`plain_line`), and while a fault is latched a second
+line with its whole message ("FAULT [kind] what happened ... What to do: ..."). Keys come from the terminal
+(single key presses, no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q", "r"), so a test or a
 script can drive a session through a pipe. The end of the key input is reported (`INPUT_END`): what it
 means for a session is `alfs.session.operator.run_operator`'s decision.
 """
@@ -107,14 +108,19 @@ def plain_line(vm: dict) -> str:
     if vm["emg_chunks"]:
         parts.append("emg=" + ",".join(_f(c["emg"], "{:.2f}") for c in vm["channels"]))
     if vm["fault"]:
-        parts.append("FAULT " + vm["fault"][:120])
+        parts.append("fault: next line")
     if vm.get("supply"):
         parts.append(vm["supply"])
     if vm.get("arming"):
         parts.append(vm["arming"][:120])
     if vm.get("countdown"):
         parts.append(vm["countdown"])
-    return " | ".join(parts)
+    line = " | ".join(parts)
+    if vm["fault"]:
+        # the fault on its own line, in full: what happened, this occurrence and "What to do: ..." (cut at 120
+        # characters on the status line, the operator never read what to do)
+        line += "\nFAULT " + vm["fault"]
+    return line
 
 
 def _f(v, spec="{:.1f}"):

@@ -81,3 +81,18 @@ def test_log_lines_go_through_the_live_screen_and_fg_redraws_it():
         os.close(master)
     assert first.count(b"stimulation disarmed: test") == 1
     assert b"\x1b[2J" not in first and b"\x1b[2J" in second               # cleared once, after fg
+
+
+def test_plain_view_shows_the_whole_fault_with_what_to_do():
+    """Before the fix the plain line cut the fault at 120 characters: "What to do:" of a real message (the
+    governor's text for controller_error, 250 characters) never reached an operator reading a pipe or a log."""
+    from alfs.stim.faults import FaultKind
+    s = fake_session("fault", 1, 1)
+    msg = FaultKind.controller_error.message("controller error at phase 88.4 %: InjectedFault: injected exception")
+    s.loop.last_fault = f"[controller_error] {msg}"
+    assert len(s.loop.last_fault) > 120 and "What to do:" in msg
+    text = plain_line(view_model(s, 5.0))
+    status, fault = text.split("\n")
+    assert "| FAULT |" in status and "fault: next line" in status
+    assert fault == "FAULT " + s.loop.last_fault and fault.endswith(FaultKind.controller_error.action)
+    assert "\n" not in plain_line(view_model(fake_session("armed", 1, 1), 5.0))
