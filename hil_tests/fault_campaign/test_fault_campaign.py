@@ -27,12 +27,14 @@ import scenarios as S
 
 XFAIL = {
     # (scenario, stimulator or None for both): the bug, named
-    ("emg_stream_stops", None): "session: [emg] stale_ms defaults to 250 ms, so a stopped EMG stream zeroes "
-                                "~250 ms after it stopped (budget 100 ms)",
-    ("emg_channel_flat", None): "session: a flat channel is only called flat after flat_window_s = 0.5 s "
-                                "(budget 100 ms)",
-    ("emg_impostor", None): "rec: LslEmgSource notices a second outlet with the same name and source id only "
-                            "after ~1.3 s (resolver period); budget 100 ms",
+    ("emg_stream_stops", None): "documented deviation (docs/safety.md L19): [emg] stale_ms 250 ms must exceed "
+                                "the longest normal gap between EMG chunks; zero comes <= stale_ms + ~10 ms after "
+                                "the stream stopped (budget 100 ms)",
+    ("emg_channel_flat", None): "documented deviation (docs/safety.md L19): a channel is called flat after "
+                                "flat_window_s 0.5 s + one 100 ms batch (budget 100 ms)",
+    ("emg_impostor", None): "documented deviation (docs/safety.md L19): LslEmgSource notices a second outlet with "
+                            "the same name and source id within the resolver's period, 0.6-1.4 s (budget 100 ms); "
+                            "its samples are never used",
     ("stim_nack_burst", "rehastim2"): "stim: RehaStim2.stop() writes zero + StopChannelListMode without awaiting "
                                       "the ack; a device that refuses them keeps stimulating at the last level",
     ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
