@@ -14,8 +14,8 @@ On a terminal: a `rich` live screen (redrawn in place, ~10 Hz), not scrolling li
 Elsewhere (a pipe, a log): one plain line per second (`plain_line`), and while a fault is latched a second
 line with its whole message ("FAULT [kind] what happened ... What to do: ..."). Keys come from the terminal
 (single key presses, no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q",
-"r"), so a test or a script can drive a session through a pipe. The end of the key input is reported (`INPUT_END`): what it
-means for a session is `alfs.session.operator.run_operator`'s decision.
+"r"), so a test or a script can drive a session through a pipe. The end of the key input is reported
+(`INPUT_END`): what it means for a session is `alfs.session.operator.run_operator`'s decision.
 """
 from __future__ import annotations
 
