@@ -595,11 +595,19 @@ class LiveSession:
 
     # -- stop ------------------------------------------------------------------------------------------------
     def stop_now(self, reason: str) -> None:
-        """Zero stimulation at once (any thread: the key reader calls it the moment q is read): disarm while
-        armed or paused. The orderly `stop` follows from the operator's loop."""
+        """Zero stimulation at once (any thread: the key reader calls it the moment q is read): while armed or
+        paused, an operator `stop` event (its time taken before the zero, as `stop` does) and a disarm. The
+        orderly `stop` follows from the operator's loop."""
         gov = self.governor
-        if gov is not None and gov.state.value in ("armed", "paused"):
-            gov.disarm(reason)
+        if gov is None or gov.state.value not in ("armed", "paused"):
+            return
+        t = self.clock()                    # the request's time, before the zero (as `stop` records it)
+        if self.sink is not None:
+            try:
+                self.sink.event("operator", "stop", f"{reason}: zero now, the session ends next", "operator", t)
+            except Exception:               # the zero must not wait for the recording
+                log.exception("stop event not recorded")
+        gov.disarm(reason)
 
     def quiesce(self, reason: str) -> None:
         """The end is coming and the inputs will stop on purpose: zero stimulation now (disarm), then keep

@@ -30,6 +30,9 @@ class FakeSession:
 
     def __init__(self):
         self.governor = FakeGovernor()
+        self.events = []
+        self.sink = SimpleNamespace(event=lambda *a: self.events.append((a, len(self.governor.disarms))))
+        self.clock = lambda: 5.0
         self.loop = None
         self.countdown_text = ""
         self.stopped = []
@@ -71,6 +74,9 @@ def test_q_zeroes_from_the_key_thread_and_ends_without_waiting_a_period(monkeypa
         keys.__exit__(None, None, None)
     assert not alive, "run_operator still waited for its next period after q"
     assert session.governor.disarms[0] == ("operator pressed q", "session-keys"), session.governor.disarms
+    # the stop is in the recording with a time before the zero (0 disarms when it was recorded)
+    (kind, code, _, source, t), disarms_then = session.events[0]
+    assert (kind, code, source, t, disarms_then) == ("operator", "stop", "operator", 5.0, 0)
     assert out["res"][1] == "operator pressed q" and session.stopped[0][0] == "operator pressed q"
 
 
@@ -78,7 +84,7 @@ def test_stop_now_leaves_a_disarmed_or_faulted_governor_alone():
     s = FakeSession()
     s.governor.state = SimpleNamespace(value="fault")
     s.stop_now("operator pressed q")
-    assert s.governor.disarms == []
+    assert s.governor.disarms == [] and s.events == []
     s.governor.state = SimpleNamespace(value="paused")
     s.stop_now("operator pressed q")
     assert s.governor.disarms == [("operator pressed q", threading.current_thread().name)]
