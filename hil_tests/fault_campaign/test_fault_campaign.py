@@ -56,6 +56,10 @@ MARGINAL = {
                                 "zero reaches the node 80-100 ms after the silence, over it under load",
     ("can_heartbeat", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; "
                                   "the zero reaches the node 85-100 ms after the last heartbeat, over it under load",
+    ("sensor_reset", None): "session + stim: the reboot's hang is first a stall (as sensor_stall): stale_ms 100 ms "
+                            "and the governor's watchdog 100 ms each equal the whole budget, so the first fault "
+                            "comes 95-115 ms after the hang began (the reboot itself is reported ~1 s later, "
+                            "sensor_reset)",
 }
 
 
