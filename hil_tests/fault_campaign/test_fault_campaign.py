@@ -27,27 +27,21 @@ import scenarios as S
 
 XFAIL = {
     # (scenario, stimulator or None for both): the bug, named
-    ("emg_stream_stops", None): "session: [emg] stale_ms defaults to 250 ms, so a stopped EMG stream zeroes "
-                                "~250 ms after it stopped (budget 100 ms)",
-    ("emg_channel_flat", None): "session: a flat channel is only called flat after flat_window_s = 0.5 s "
-                                "(budget 100 ms)",
-    ("emg_clock_jump", None): "session/rec: an EMG clock jump is only a 'clock_jump' condition, not in "
-                              "EMG_FAULT_CONDITIONS: stimulation goes on with misaligned EMG, no fault",
-    ("emg_impostor", None): "rec: LslEmgSource notices a second outlet with the same name and source id only "
-                            "after ~1.3 s (resolver period); budget 100 ms",
+    ("emg_stream_stops", None): "documented deviation (docs/safety.md L19): [emg] stale_ms 250 ms must exceed "
+                                "the longest normal gap between EMG chunks; zero comes <= stale_ms + ~10 ms after "
+                                "the stream stopped (budget 100 ms)",
+    ("emg_channel_flat", None): "documented deviation (docs/safety.md L19): a channel is called flat after "
+                                "flat_window_s 0.5 s + one 100 ms batch (budget 100 ms)",
+    ("emg_impostor", None): "documented deviation (docs/safety.md L19): LslEmgSource notices a second outlet with "
+                            "the same name and source id within the resolver's period, 0.6-1.4 s (budget 100 ms); "
+                            "its samples are never used",
     ("stim_nack_burst", "rehastim2"): "stim: RehaStim2.stop() writes zero + StopChannelListMode without awaiting "
                                       "the ack; a device that refuses them keeps stimulating at the last level",
     ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
                                    "device silent, so zero comes ~155 ms after the silence (budget 100 ms)",
-    ("host_stop_key", None): "session: run_operator polls the keys every 0.2 s, so q zeroes up to ~200 ms after "
-                             "it is pressed (budget 100 ms)",
-    ("sensor_bt_drop", None): "session: the stale_force message does not say the link dropped, though "
-                              "SensorLink knows (its outage); the operator is told 'is the sensor on and in range?'",
     ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "
                                         "reported as stimulator_corrupt, whose summary tells the operator 'a reply "
                                         "was garbled (checksum or length wrong)'",
-    ("sensor_reset", None): "session: a sensor reboot (new IDENTIFY, sequence restart) is not reported: the "
-                            "recording holds no event naming it",
 }
 
 
@@ -62,6 +56,10 @@ MARGINAL = {
                                 "zero reaches the node 80-100 ms after the silence, over it under load",
     ("can_heartbeat", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; "
                                   "the zero reaches the node 85-100 ms after the last heartbeat, over it under load",
+    ("sensor_reset", None): "session + stim: the reboot's hang is first a stall (as sensor_stall): stale_ms 100 ms "
+                            "and the governor's watchdog 100 ms each equal the whole budget, so the first fault "
+                            "comes 95-115 ms after the hang began (the reboot itself is reported ~1 s later, "
+                            "sensor_reset)",
 }
 
 
@@ -191,8 +189,6 @@ def test_fault_scenario(campaign_runs, sc, stim):
         assert r.resumed_after_rearm, "stimulation did not resume after the operator re-armed"
 
 
-@pytest.mark.xfail(strict=True, reason="session: the plain view cuts the fault line at 120 characters, so the "
-                                       "operator never sees 'What to do:' when stdout is not a terminal")
 def test_plain_screen_tells_what_to_do(campaign_runs):
     sc = next(s for s in S.shared_plan("rehastim2") if s.name == "host_tick_exception")
     r = campaign_runs.result(sc, "rehastim2")

@@ -11,10 +11,11 @@ On a terminal: a `rich` live screen (redrawn in place, ~10 Hz), not scrolling li
     fault  -
     keys   a arm   space pause/resume   r re-tare   q stop
 
-Elsewhere (a pipe, a log): one plain line per second. Keys come from the terminal (single key presses,
-no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q", "r"), so a test or a
-script can drive a session through a pipe. The end of the key input is reported (`INPUT_END`): what it
-means for a session is `alfs.session.operator.run_operator`'s decision.
+Elsewhere (a pipe, a log): one plain line per second (`plain_line`), and while a fault is latched a second
+line with its whole message ("FAULT [kind] what happened ... What to do: ..."). Keys come from the terminal
+(single key presses, no Enter) or, when stdin is not a terminal, one per line ("a", "space" or " ", "q",
+"r"), so a test or a script can drive a session through a pipe. The end of the key input is reported
+(`INPUT_END`): what it means for a session is `alfs.session.operator.run_operator`'s decision.
 """
 from __future__ import annotations
 
@@ -107,14 +108,19 @@ def plain_line(vm: dict) -> str:
     if vm["emg_chunks"]:
         parts.append("emg=" + ",".join(_f(c["emg"], "{:.2f}") for c in vm["channels"]))
     if vm["fault"]:
-        parts.append("FAULT " + vm["fault"][:120])
+        parts.append("fault: next line")
     if vm.get("supply"):
         parts.append(vm["supply"])
     if vm.get("arming"):
         parts.append(vm["arming"][:120])
     if vm.get("countdown"):
         parts.append(vm["countdown"])
-    return " | ".join(parts)
+    line = " | ".join(parts)
+    if vm["fault"]:
+        # the fault on its own line, in full: what happened, this occurrence and "What to do: ..." (cut at 120
+        # characters on the status line, the operator never read what to do)
+        line += "\nFAULT " + vm["fault"]
+    return line
 
 
 def _f(v, spec="{:.1f}"):
@@ -258,6 +264,7 @@ class KeyReader:
         self.end_reason = ""
         self.had_input = False
         self.on_resume = None          # callable after SIGCONT (`fg`): the screen redraws (Screen.resumed)
+        self.on_stop = None            # callable(): run in the reader thread the moment the stop key is read
 
     def __enter__(self):
         try:
@@ -368,7 +375,7 @@ class KeyReader:
             self.had_input = True
             name = KEY_NAMES.get(ch.lower())
             if name:
-                self.keys.put(name)
+                self._key(name)
 
     def _read_lines(self):
         try:
@@ -395,10 +402,29 @@ class KeyReader:
                 continue
             name = KEY_NAMES.get(word if word == " " else word.strip().lower())
             if name:
-                self.keys.put(name)
+                self._key(name)
+
+    def _key(self, name: str) -> None:
+        """A key read: the stop key first goes straight to `on_stop` (zero at once, from this thread: the
+        operator's loop may be drawing the screen), then every key is queued for `get`/`wait`."""
+        if name == "stop" and self.on_stop is not None:
+            try:
+                self.on_stop()
+            except Exception:
+                logging.getLogger(__name__).exception("the stop key's immediate stop failed (the operator's loop "
+                                                      "stops the session when it reads the key)")
+        self.keys.put(name)
 
     def get(self):
         try:
             return self.keys.get_nowait()
+        except queue.Empty:
+            return None
+
+    def wait(self, timeout_s: float):
+        """The next key, waiting up to `timeout_s` for it (None if none came): the operator's loop sleeps here,
+        so it wakes the moment a key is read rather than at its next period."""
+        try:
+            return self.keys.get(timeout=max(0.0, float(timeout_s)))
         except queue.Empty:
             return None

@@ -60,10 +60,25 @@ class FaultKind(Enum):
         "and source id, or the amplifier's clock was reset (its software restarted).",
         "Make sure only this participant's amplifier publishes that stream name and source id (stop the other "
         "outlet), then restart the session.")
+    emg_clock = (
+        "emg_clock",
+        "The EMG stream's sample times no longer match when the samples arrive (the amplifier's clock jumped "
+        "or its clock offset is wrong): its EMG would be matched to the wrong moments of the push.",
+        "Check the amplifier's software and the clocks of its machine and this one (no clock change during a "
+        "session); re-arm once the session shows the EMG times consistent again (event emg_clock_jump_end), "
+        "restart the amplifier's software if it does not recover.")
     emg_overflow = (
         "emg_overflow",
         "The session could not read the EMG fast enough and EMG chunks were dropped.",
         "The host is overloaded: close other programs, then restart the session.")
+    sensor_reset = (
+        "sensor_reset",
+        "The pushrim sensor restarted during the session (it sent its boot identification unasked: a watchdog "
+        "or brown-out reset, or its supply was interrupted); its sample numbers and clock started again.",
+        "Check the sensor's battery and supply connector (a brown-out reset means a weak battery: charge or "
+        "replace it); the next event names the reset's cause. The calibration stays valid (its zero offsets "
+        "are kept by the host across the reboot): re-arm once the force trace is live. If it repeats, end the "
+        "session and check the board with `alfs check-sensor`.")
     controller_error = (
         "controller_error",
         "The controller failed to produce activations.",
