@@ -95,6 +95,20 @@ class FaultKind(Enum):
         "A reply from the stimulator was garbled (checksum or length wrong): the link is disturbed.",
         "Check the USB/CAN cable and keep it away from the stimulation leads; re-arm. Replace the cable if it "
         "repeats.")
+    stop_unconfirmed = (
+        "stop_unconfirmed",
+        "The stimulator did not confirm the stop: it refused or did not answer the zero and the stop command, so "
+        "it may still be stimulating.",
+        "Press the stimulator's own stop button or switch it off NOW. The host has stopped sending it anything, "
+        "so its own watchdog ends the output within its timeout (RehaStim2: 1.2 s); check the device and its "
+        "cable before re-arming.")
+    can_adapter_error = (
+        "can_adapter_error",
+        "The host's CAN adapter reported an error: its CAN controller is bus-off or in an error state, so no "
+        "frame reaches the stimulator.",
+        "Check the CAN wiring (CAN_H/CAN_L not swapped or shorted), the 120 ohm termination at both ends of "
+        "the bus and that the adapter's bitrate matches the node's; unplug and replug the adapter, then "
+        "restart the session. The node zeroes on its own when the host's SYNC/heartbeat stops.")
     port_gone = (
         "port_gone",
         "The stimulator's port vanished (cable pulled, device switched off or adapter gone).",

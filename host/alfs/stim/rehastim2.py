@@ -16,9 +16,12 @@ mode. This driver adds what a medical use needs and the library does not do (doc
   silence, so an idle host can stay silent for up to 1.6 s, longer than the device's 1.2 s
   WatchdogTimeout (seen on the simulated device). This driver sends Watchdog whenever nothing was
   sent for `KEEPALIVE_S`;
-- a stop that cannot be blocked: `stop()` closes a gate in the port wrapper (only Watchdog and
-  StopChannelListMode pass afterwards, until `open()`), then writes a zero update and
-  StopChannelListMode straight to the port, without waiting for any ack, from whatever thread calls it;
+- a stop that cannot be blocked, and is confirmed: `stop()` closes a gate in the port wrapper (only
+  Watchdog and StopChannelListMode pass afterwards, until `open()`), writes a zero update and
+  StopChannelListMode straight to the port from whatever thread calls it, then awaits their acks
+  (within the reply timeout, sending them again up to `STOP_ATTEMPTS` times while the device refuses
+  them). Unconfirmed, the driver sends the device nothing more (its own watchdog stops it 1.2 s after
+  the last packet) and reports a `stop_unconfirmed` fault: press the device's stop NOW;
 - the client's reply-comparison thread (useful with a MOTOmed or ``show_log`` only) is not started: it
   wakes every 5 ms for the life of the connection and prints to stdout.
 """
@@ -57,6 +60,10 @@ WATCHDOG_TIMEOUT_S = 1.2
 """The device stops stimulating when no valid packet arrives for 1.2 s (description, Table 7)."""
 KEEPALIVE_S = 0.4
 """This driver sends Watchdog after 0.4 s without any packet: three chances within the device's 1.2 s."""
+
+STOP_ATTEMPTS = 3
+"""`stop()` sends the zero and StopChannelListMode up to 3 times while the device refuses them (each refusal
+is answered at once; a missing ack is waited for until the reply timeout, without resending)."""
 
 _STUFF, _KEY, _START, _STOP = 0x81, 0x55, 0xF0, 0x0F
 _CMD = {"Init": 1, "InitAck": 2, "UnknownCommand": 3, "Watchdog": 4, "InitChannelListMode": 30,
@@ -141,6 +148,13 @@ class _GuardedPort:
         d = self.driver
         header = _outgoing_header(bytes(data))
         with d._gate_lock:
+            if d._starved:
+                # the stop was not confirmed: the device must starve so that its own watchdog stops it. A
+                # keep-alive (pysciencemode's thread or ours) is dropped silently, anything else refused.
+                if header is not None and header[1] == _CMD["Watchdog"]:
+                    return len(data)
+                raise StimulatorStoppedError(f"RehaStim2 on {d.port_name}: stop unconfirmed, nothing is sent to "
+                                             f"the device until it is opened again")
             if d._stopped and (header is None or header[1] not in _ALWAYS_ALLOWED):
                 raise StimulatorStoppedError(f"RehaStim2 on {d.port_name}: stopped; open it again before "
                                              f"sending commands")
@@ -262,6 +276,9 @@ class RehaStim2(Stimulator):
         self._gate_lock = threading.Lock()
         self._call_lock = threading.Lock()      # one pysciencemode call at a time (they read the port)
         self._stopped = True
+        self._starved = False                   # stop unconfirmed: nothing at all is sent until open()
+        self._stop_wait: dict[tuple[int, int], str] = {}      # (ack command, packet number) -> ack name
+        self._stop_results: dict[str, int | str] = {}    # ack name -> result, or why it was garbled
         self._sent: dict[int, int] = {}         # command -> packet number of its last sending
         self._replies: list[bytes] = []
         self._unmatched: list[bytes] = []       # checked replies no _expect has claimed yet (newest 32)
@@ -318,7 +335,13 @@ class RehaStim2(Stimulator):
 
     def _tap(self, packets) -> None:
         with self._replies_lock:
-            self._replies.extend(bytes(p) for p in packets)
+            for p in packets:
+                p = bytes(p)
+                self._replies.append(p)
+                if self._stop_wait and len(p) > 8 and (p[6], p[5]) in self._stop_wait:
+                    # a garbled ack confirms nothing, but it was answered: the stop is sent again at once
+                    ok, why = _check_reply(p)
+                    self._stop_results[self._stop_wait[(p[6], p[5])]] = _signed(p[7]) if ok else f"garbled ({why})"
 
     def _take_replies(self) -> list[bytes]:
         with self._replies_lock:
@@ -437,6 +460,7 @@ class RehaStim2(Stimulator):
         self._unmatched = []
         with self._gate_lock:
             self._stopped = False
+            self._starved = False
         try:
             self._call("InitChannelListMode", self._client.init_channel, stimulation_interval=interval_ms,
                        list_channels=zero, deadline=time.monotonic() + 2 * self.ack_timeout_s)   # two round trips
@@ -451,6 +475,8 @@ class RehaStim2(Stimulator):
         self._close_client()
         self._needs_connect = False
         self._gone = False
+        with self._gate_lock:
+            self._starved = False       # a new connection: the InitAck must pass
         cls = _client_class()
         client = cls.__new__(cls)
         client.__dict__["_alfs_driver"] = self
@@ -479,35 +505,112 @@ class RehaStim2(Stimulator):
         log.info("RehaStim2 on %s: connected", self.port_name)
 
     def stop(self) -> None:
+        """Zero and StopChannelListMode, confirmed (docs/stimulation.md, "Stop"). Never raises.
+
+        The gate closes first (nothing but the stop passes from then on), the zero update and
+        StopChannelListMode go straight to the port, then their acks are awaited (read here, or by the
+        thread already reading) until `ack_timeout_s` has passed; a refusal is retried within that time.
+        The output is confirmed off when either is acknowledged with result 0. If neither is, the driver
+        stops feeding the device altogether (no keep-alive, the gate shut to everything until `open()`),
+        so that the device's own watchdog ends the output `WATCHDOG_TIMEOUT_S` after the last packet, and
+        it reports a `stop_unconfirmed` fault telling the operator to press the device's stop NOW.
+        """
         with self._gate_lock:
             already, self._stopped = self._stopped, True
         client = self._client
         self._output_nonzero = False
-        if client is None or self._gone:
+        if client is None or self._gone or self._starved:
             return
+        deadline = time.monotonic() + self.ack_timeout_s
+        refused: list[str] = []
         try:
-            from pysciencemode.utils import packet_construction
-            count = client.packet_count
-            zero = []
-            for _ in self._channels:
-                zero += [0, 0, 20, 0]           # single pulse, 20 us, 0 mA
-            packets = []
-            if self._channels and not already:   # once stopped the device is in start mode: Stop suffices
-                packets.append(packet_construction(count, "StartChannelListMode", zero))
-            packets.append(packet_construction((count + 1) % 256, "StopChannelListMode"))
-            client.packet_count = (count + 2) % 256
-            got = client.lock.acquire(timeout=0.05)   # pysciencemode's own port lock: no interleaved bytes
-            try:
-                for p in packets:
-                    # zeros pass the closed gate: written straight to the port, no ack awaited
-                    client.port._write_raw(p)
-            finally:
-                if got:
-                    client.lock.release()
-            log.info("RehaStim2 on %s: zero + StopChannelListMode sent", self.port_name)
+            with_zero = bool(self._channels) and not already   # once stopped: start mode, Stop suffices
+            for attempt in range(1, STOP_ATTEMPTS + 1):
+                numbers = self._send_stop_packets(client, with_zero)
+                results = self._await_stop_acks(client, numbers, deadline)
+                if any(r == 0 for r in results.values()):
+                    log.info("RehaStim2 on %s: stop confirmed (%s)", self.port_name,
+                             ", ".join(f"{k} {v}" for k, v in results.items()))
+                    return
+                refused += [f"{k}: {v if isinstance(v, str) else _RESULTS.get(v, v)}"
+                            for k, v in results.items() if v is not None]
+                if any(v is None for v in results.values()) or time.monotonic() >= deadline \
+                        or attempt == STOP_ATTEMPTS:
+                    break          # an ack missing at the deadline: no retry can be confirmed in time
+                log.warning("RehaStim2 on %s: the device refused the stop (%s); sending it again",
+                            self.port_name, "; ".join(refused[-2:]))
         except Exception as exc:  # noqa: BLE001 - stop never raises; the device's watchdog is the backstop
-            log.error("RehaStim2 on %s: could not send the stop (%s); the device stops itself %.1f s after the "
-                      "last valid packet", self.port_name, exc, WATCHDOG_TIMEOUT_S)
+            log.error("RehaStim2 on %s: could not send the stop (%s)", self.port_name, exc)
+            refused.append(f"could not send it ({exc})")
+        self._starve(refused)
+
+    def _send_stop_packets(self, client, with_zero: bool) -> dict[str, int]:
+        """Write the zero update (if `with_zero`) and StopChannelListMode past the closed gate; their
+        packet numbers by ack name."""
+        from pysciencemode.utils import packet_construction
+        count = client.packet_count
+        zero = []
+        for _ in self._channels:
+            zero += [0, 0, 20, 0]           # single pulse, 20 us, 0 mA
+        packets, numbers = [], {}
+        if with_zero:
+            packets.append(packet_construction(count, "StartChannelListMode", zero))
+            numbers["StartChannelListModeAck"] = count
+            count = (count + 1) % 256
+        packets.append(packet_construction(count, "StopChannelListMode"))
+        numbers["StopChannelListModeAck"] = count
+        client.packet_count = (count + 1) % 256
+        with self._replies_lock:
+            self._stop_wait = {(_CMD[a], n): a for a, n in numbers.items()}
+            self._stop_results = {}
+        got = client.lock.acquire(timeout=0.05)   # pysciencemode's own port lock: no interleaved bytes
+        try:
+            for p in packets:
+                client.port._write_raw(p)
+        finally:
+            if got:
+                client.lock.release()
+        return numbers
+
+    def _await_stop_acks(self, client, numbers: dict[str, int], deadline: float) -> dict[str, int | str | None]:
+        """The results of the stop packets' acks (None: not received by `deadline`; a str: garbled). Replies are read here
+        when no other thread is reading; `_tap` sees every reply whoever reads it."""
+        while True:
+            with self._replies_lock:
+                results = dict(self._stop_results)
+            if len(results) == len(numbers) or any(v == 0 for v in results.values()):
+                break
+            now = time.monotonic()
+            if now >= deadline:
+                break
+            if self._call_lock.acquire(timeout=min(0.005, deadline - now)):
+                try:
+                    self._deadline = min(deadline, time.monotonic() + 0.01)
+                    self._deadline_what = "stop ack"
+                    try:
+                        client._read_packet()
+                    except StimulatorSilentError:
+                        pass
+                    finally:
+                        self._deadline = None
+                finally:
+                    self._call_lock.release()
+        with self._replies_lock:
+            self._stop_wait = {}
+        return {a: results.get(a) for a in numbers}
+
+    def _starve(self, refused: list[str]) -> None:
+        """The stop was not confirmed: send nothing more until `open()`, so that the device's own
+        watchdog stops it, and tell the operator."""
+        with self._gate_lock:
+            self._starved = True
+        why = "; ".join(refused[-2:]) if refused else f"no ack within {self.ack_timeout_s * 1000:.0f} ms"
+        msg = (f"RehaStim2 on {self.port_name}: the zero and StopChannelListMode were not confirmed ({why}); "
+               f"the host sends it nothing more, so its own watchdog stops it within "
+               f"{WATCHDOG_TIMEOUT_S:g} s: press its stop button or switch it off NOW")
+        self._fault = msg
+        log.critical(msg)
+        self._report_fault(msg, "stop_unconfirmed")
 
     def status(self) -> StimulatorStatus:
         return StimulatorStatus(open=self._client is not None and not self._gone,
@@ -543,7 +646,7 @@ class RehaStim2(Stimulator):
             if client is None or self._gone:
                 continue
             try:
-                if time.monotonic() - self._last_tx >= KEEPALIVE_S:
+                if time.monotonic() - self._last_tx >= KEEPALIVE_S and not self._starved:
                     with client.lock:
                         client.port.write(client._packet_watchdog())
                 self._poll_idle(client)
