@@ -35,8 +35,6 @@ XFAIL = {
                               "EMG_FAULT_CONDITIONS: stimulation goes on with misaligned EMG, no fault",
     ("emg_impostor", None): "rec: LslEmgSource notices a second outlet with the same name and source id only "
                             "after ~1.3 s (resolver period); budget 100 ms",
-    ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
-                                   "device silent, so zero comes ~155 ms after the silence (budget 100 ms)",
     ("host_stop_key", None): "session: run_operator polls the keys every 0.2 s, so q zeroes up to ~200 ms after "
                              "it is pressed (budget 100 ms)",
     ("sensor_bt_drop", None): "session: the stale_force message does not say the link dropped, though "

@@ -54,8 +54,18 @@ protocol carries whole mA and µs."""
 
 MAX_RESPONSE_S = 0.1
 """MaxResponseTime of the description (Table 7): the device answers within 100 ms (average < 20 ms)."""
-DEFAULT_ACK_TIMEOUT_S = 0.15
-"""MaxResponseTime plus 50 ms for the USB-serial latency and the host's scheduling."""
+LINE_BYTE_S = 11 / 460800
+"""One byte on the line at 460800 baud 8E1 (start, 8 data, parity, stop): 23.9 us."""
+USB_LATENCY_S = 0.016
+"""A USB-serial adapter hands a short reply to the host after its latency timer (FTDI's default: 16 ms)."""
+DEFAULT_ACK_TIMEOUT_S = 0.06
+"""The reply timeout: the device's average answer time (< 20 ms, description Table 7) + the USB-serial
+latency (16 ms) + the line (the longest update, 8 channels, at most 80 bytes stuffed, and its 9-13 byte ack:
+< 2.3 ms) = 38 ms, with 22 ms for the host's and the adapter's scheduling. A device that answers later than
+60 ms but within its MaxResponseTime (100 ms) is called silent: a false fault, on the safe side (zero; the
+operator re-arms), and `ack_ms` lengthens it at the cost of the time to zero on a real silence (timeout + a
+few ms: over the 100 ms budget from ~95 ms). With 150 ms (MaxResponseTime + 50 ms) a silent device was
+zeroed ~155 ms after its silence (fault campaign, stim_silence): over the budget every time."""
 WATCHDOG_TIMEOUT_S = 1.2
 """The device stops stimulating when no valid packet arrives for 1.2 s (description, Table 7)."""
 KEEPALIVE_S = 0.4
@@ -714,7 +724,7 @@ class RehaStim2(Stimulator):
 
 
 def _factory(rest: str) -> RehaStim2:
-    """``PORT`` or ``PORT:ack_ms=N`` (the reply timeout, 50-2000 ms; default 150)."""
+    """``PORT`` or ``PORT:ack_ms=N`` (the reply timeout, 50-2000 ms; default 60)."""
     if not rest or rest.startswith(":"):
         raise ConfigError(f"--stimulator 'rehastim2:{rest}': give the serial port, e.g. rehastim2:/dev/ttyUSB0")
     port, _, opts = rest.partition(":")

@@ -28,7 +28,7 @@ SLACK_S = 0.4          # scheduling slack of a loaded machine, on top of the spe
 ACK_S = 1.0
 """Reply timeout in these tests: the simulated device is a process on a shared, loaded machine and can be
 descheduled for a few hundred ms (seen: 370 ms at a load of 10 on 2 cores), which a real RehaStim2 is not.
-The product's default (150 ms) is checked by test_default_reply_timeout."""
+The product's default (60 ms) is checked by test_default_reply_timeout and test_rehastim2_silence.py."""
 
 
 def driver(device, **kw):
@@ -112,9 +112,14 @@ def test_spec_string(device):
 
 
 def test_default_reply_timeout():
-    """MaxResponseTime of the ScienceMode2 description (100 ms) + 50 ms; the governor's silent limit above it."""
+    """The device's average answer time (< 20 ms, ScienceMode2 description Table 7) + a USB-serial adapter's
+    latency timer (16 ms) + the line (longest update and its ack, stuffed: <= 93 bytes of 11 bits at 460800
+    baud), with at least 20 ms to spare for scheduling, and short enough that a silent device is zeroed
+    within the 100 ms budget (timeout + the stop's write, a few ms); the governor's silent limit above it."""
     drv = RehaStim2("/dev/null")
-    assert drv.ack_timeout_s == 0.15
+    assert drv.ack_timeout_s == 0.06
+    line_s = 93 * 11 / 460800
+    assert 0.020 + 0.016 + line_s + 0.020 <= drv.ack_timeout_s <= 0.100 - 0.030
     from alfs.stim.governor import Governor
     from alfs.stim.profile import load_profile
     from stim_testkit import PROFILE_CURRENT
