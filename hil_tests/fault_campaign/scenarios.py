@@ -231,9 +231,9 @@ STIM_CAN = [
              restore=knob("bus_off", on=False), hold_s=0.4, stimulators=CAN,
              detection="node zeroes itself; driver: heartbeat missing"),
     Scenario("can_adapter_bus_off", "Stimulator (CANopen): the host's adapter goes bus-off", "stimulator",
-             knob("adapter_bus_off", on=True), ("stimulator_error", "port_gone", "stimulator_silent"),
-             r"(?i)bus.?off|adapter|send", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
-             detection="driver: adapter status / send failure; node: SYNC/heartbeat lost 100 ms"),
+             knob("adapter_bus_off", on=True), ("can_adapter_error",),
+             r"(?i)bus.?off", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
+             detection="driver: the adapter's slcan error reply (BELL); node: SYNC/heartbeat lost 100 ms"),
 ]
 
 HOST = [

@@ -39,9 +39,6 @@ XFAIL = {
                              "it is pressed (budget 100 ms)",
     ("sensor_bt_drop", None): "session: the stale_force message does not say the link dropped, though "
                               "SensorLink knows (its outage); the operator is told 'is the sensor on and in range?'",
-    ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "
-                                        "reported as stimulator_corrupt, whose summary tells the operator 'a reply "
-                                        "was garbled (checksum or length wrong)'",
     ("sensor_reset", None): "session: a sensor reboot (new IDENTIFY, sequence restart) is not reported: the "
                             "recording holds no event naming it",
 }

@@ -70,6 +70,7 @@ KIND_ERROR = "stimulator_error"
 KIND_SILENT = "stimulator_silent"
 KIND_CORRUPT = "stimulator_corrupt"
 KIND_PORT_GONE = "port_gone"
+KIND_ADAPTER = "can_adapter_error"
 
 
 def _device_limits(limits: P.ProfileLimits, name: str) -> DeviceLimits:
@@ -743,10 +744,13 @@ class CanopenStimulator(Stimulator):
 
     def _on_error_reply(self) -> None:
         if self._bell_armed:
+            # not a garbled reply: a well-formed slcan error reply (BELL) to a frame the adapter could not
+            # transmit, i.e. its CAN controller is bus-off (or closed): a wiring / termination / bitrate fault
             self._fault("adapter_error_reply",
-                        f"CAN adapter {self.spec.where} refused a frame (slcan error reply): its CAN controller "
-                        f"is bus-off or closed; check the cable, the termination and the bitrate "
-                        f"({self.spec.bitrate}); the stimulator zeroes by itself within 100 ms", KIND_CORRUPT)
+                        f"CAN adapter {self.spec.where} is bus-off: it answered a frame with the slcan error "
+                        f"reply (BELL), its CAN controller cannot transmit; check the CAN wiring, the termination "
+                        f"and that the bitrate ({self.spec.bitrate} bit/s) is the node's; the stimulator zeroes "
+                        f"by itself within 100 ms", KIND_ADAPTER)
 
     def _on_garbled(self, exc: Exception) -> None:
         if self._bell_armed:

@@ -216,7 +216,7 @@ def test_node_emcy_reaches_the_host_as_a_fault(driver, proc, faults):
     ("heartbeat", False, "no heartbeat", "stimulator_silent"),         # the node stops sending its heartbeat
     ("silence", True, "no heartbeat", "stimulator_silent"),            # the node sends nothing at all
     ("bus_off", True, "no heartbeat", "stimulator_silent"),            # the node's CAN controller is off the bus
-    ("adapter_bus_off", True, "refused a frame", "stimulator_corrupt"),  # the host's adapter is off the bus: BELL
+    ("adapter_bus_off", True, "is bus-off", "can_adapter_error"),      # the host's adapter is off the bus: BELL
 ])
 def test_each_fault_knob_ends_in_zero_and_a_message(driver, proc, faults, knob, on, fragment, kind):
     driver.open(40.0, [1], timeout_s=3.0)
@@ -226,6 +226,10 @@ def test_each_fault_knob_ends_in_zero_and_a_message(driver, proc, faults, knob, 
         message = wait_for(lambda: [m for _, m, k in faults if fragment in m and k == kind],
                            what=f"a {kind} fault with {fragment!r}")[0]
         assert f"node {NODE}" in message or proc.port in message
+        if kind == "can_adapter_error":             # what the operator reads: the bus, not a garbled reply
+            from alfs.stim.faults import FaultKind
+            text = FaultKind(kind).message(message)
+            assert "garbled" not in text and all(w in text for w in ("bus-off", "wiring", "termination", "bitrate"))
         # the node is at zero: by its own detection, or because the host stopped it (governor's job: stop)
         driver.stop()
         wait_for(lambda: proc.knob("status")["status"]["currents_ma"] == [0.0] * 8, what="zero at the node")
