@@ -51,10 +51,6 @@ MARGINAL = {
     ("sensor_stall", None): "session + stim: the stale-force limit (stale_ms 100 ms) and the governor's watchdog "
                             "(100 ms) each equal the whole 100 ms budget, so a stall is zeroed 90-105 ms after "
                             "it began: over the budget whenever the watchdog thread runs late",
-    ("can_silence", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; the "
-                                "zero reaches the node 80-100 ms after the silence, over it under load",
-    ("can_heartbeat", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; "
-                                  "the zero reaches the node 85-100 ms after the last heartbeat, over it under load",
 }
 
 

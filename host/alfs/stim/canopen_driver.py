@@ -766,7 +766,7 @@ class CanopenStimulator(Stimulator):
         if t is not None and now - t > P.NODE_HEARTBEAT_TIMEOUT_S:
             self._fault("node_heartbeat_lost",
                         f"CANopen stimulator node {self.node_id} on {self.spec.where}: no heartbeat for "
-                        f"{now - t:.2f} s (expected every {P.NODE_HEARTBEAT_MS} ms): the stimulator is off, "
+                        f"{(now - t) * 1000:.0f} ms (expected every {P.NODE_HEARTBEAT_MS} ms): the stimulator is off, "
                         f"disconnected or its CAN is bus-off; it stops by itself without the host's "
                         f"heartbeat. Check power and cable, then re-arm", KIND_SILENT)
 

@@ -31,8 +31,12 @@ EDS_NAME = "alfs_stim_canopen.eds"
 HOST_NODE_ID = 0x7F                    #: the host's heartbeat producer node-ID (0x1016sub1 bits 16-23)
 HOST_HEARTBEAT_PERIOD_S = 0.025        #: the host sends its heartbeat this often
 HEARTBEAT_CONSUMER_MS = 100            #: the node zeroes when the host heartbeat is missing this long
-NODE_HEARTBEAT_MS = 25                 #: 0x1017, written by the host at start-up
-NODE_HEARTBEAT_TIMEOUT_S = 0.100       #: the host faults when the node heartbeat is missing this long
+NODE_HEARTBEAT_MS = 20                 #: 0x1017, written by the host at start-up
+NODE_HEARTBEAT_TIMEOUT_S = 0.060
+"""The host faults when the node heartbeat is missing this long: 3 periods (two heartbeats may be late or lost
+before a fault), and short enough that the host's stop reaches a node that went silent within the 100 ms budget
+(timeout + the driver's 5 ms check + the stop's frames: ~70 ms). With 25 ms / 100 ms the zero came 80-100 ms
+after the silence, over the budget under load (fault campaign, can_silence / can_heartbeat)."""
 NMT_STATE_OPERATIONAL = 0x05
 NMT_STATE_STOPPED = 0x04
 NMT_STATE_PRE_OPERATIONAL = 0x7F

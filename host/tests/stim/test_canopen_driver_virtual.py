@@ -171,7 +171,7 @@ def test_open_configures_the_node_as_the_profile_says(driver, node, sniffer, cha
     assert snap["nmt"] == "OPERATIONAL" and snap["state"] == "enabled"
     assert snap["cycle_period_us"] == 25_000                          # 1 / 40 Hz
     assert snap["consumer_raw"] == (0x7F << 16) | 100
-    assert snap["producer_ms"] == 25
+    assert snap["producer_ms"] == 20                                  # docs/stimulator_canopen.md, Timing
     assert driver.status().open and not driver.status().stimulating
     time.sleep(0.5)
     hb = sniffer.of(0x700 + P.HOST_NODE_ID)
@@ -376,8 +376,29 @@ def test_node_emcy_reaches_the_host_as_a_fault_with_an_operator_message(driver, 
 def test_node_heartbeat_loss_is_a_fault(driver, node, faults):
     opened(driver, channels=[1])
     node.set_heartbeat(False)
-    wait_for(lambda: fault_with(faults, "no heartbeat", "expected every 25 ms", kind="stimulator_silent"),
+    wait_for(lambda: fault_with(faults, "no heartbeat", "expected every 20 ms", kind="stimulator_silent"),
              what="the fault callback")
+
+
+def test_the_node_heartbeat_is_declared_missing_after_3_of_its_periods(driver, node, sniffer):
+    """The node produces its heartbeat at the period the driver writes (0x1017, 20 ms: measured on the bus),
+    and the driver declares it missing after 3 periods (60 ms), measured from the last heartbeat on the bus to
+    the fault: soon enough that its stop reaches a silent node within the 100 ms budget (campaign can_silence,
+    can_heartbeat)."""
+    said = []
+    driver.set_fault_callback(lambda message, kind=None: said.append((time.monotonic(), message, kind)))
+    opened(driver, channels=[1])
+    time.sleep(0.5)
+    hb = [t for t, _ in sniffer.of(0x700 + NODE)]
+    gaps = sorted(b - a for a, b in zip(hb[-20:], hb[-19:]))
+    assert gaps[len(gaps) // 2] == pytest.approx(0.020, abs=0.004), gaps
+    node.set_heartbeat(False)
+    wait_for(lambda: [x for x in said if "no heartbeat" in x[1]], what="the fault callback")
+    t_fault, message, kind = [x for x in said if "no heartbeat" in x[1]][0]
+    last_hb = sniffer.of(0x700 + NODE)[-1][0]
+    assert kind == "stimulator_silent" and "expected every 20 ms" in message
+    # 60 ms + the driver's 5 ms check; the bus and this machine's scheduling may add a little
+    assert 0.060 <= t_fault - last_hb <= 0.080, f"declared {1e3 * (t_fault - last_hb):.1f} ms after the last one"
 
 
 def test_a_silent_node_is_a_fault(driver, node, faults):
