@@ -232,7 +232,9 @@ STIM_CAN = [
              detection="node zeroes itself; driver: heartbeat missing"),
     Scenario("can_adapter_bus_off", "Stimulator (CANopen): the host's adapter goes bus-off", "stimulator",
              knob("adapter_bus_off", on=True), ("can_adapter_error",),
-             r"(?i)bus.?off", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
+             # the host's stop cannot pass a bus-off adapter: the node zeroes by its own 100 ms consumer
+             # (host heartbeat / SYNC), counted from the last frame it got before the onset (docs/safety.md)
+             r"(?i)bus.?off", limit="device", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
              detection="driver: the adapter's slcan error reply (BELL); node: SYNC/heartbeat lost 100 ms"),
 ]
 
