@@ -222,19 +222,21 @@ STIM_CAN = [
     Scenario("can_silence", "Stimulator (CANopen): the node goes silent", "stimulator", knob("silence", on=True),
              ("stimulator_silent", "stimulator_error"), r"(?i)heartbeat|answer|silent",
              restore=knob("silence", on=False), hold_s=0.4, stimulators=CAN,
-             detection="driver: node heartbeat missing 100 ms"),
+             detection="driver: node heartbeat missing 60 ms"),
     Scenario("can_heartbeat", "Stimulator (CANopen): the node's heartbeat goes missing", "stimulator",
              knob("heartbeat", on=False), ("stimulator_silent", "stimulator_error"), r"(?i)heartbeat",
              restore=knob("heartbeat", on=True), hold_s=0.4, stimulators=CAN,
-             detection="driver: node heartbeat missing 100 ms"),
+             detection="driver: node heartbeat missing 60 ms"),
     Scenario("can_bus_off", "Stimulator (CANopen): the node goes bus-off", "stimulator", knob("bus_off", on=True),
              ("stimulator_silent", "stimulator_error", "port_gone"), r"(?i)bus.?off|heartbeat",
              restore=knob("bus_off", on=False), hold_s=0.4, stimulators=CAN,
              detection="node zeroes itself; driver: heartbeat missing"),
     Scenario("can_adapter_bus_off", "Stimulator (CANopen): the host's adapter goes bus-off", "stimulator",
-             knob("adapter_bus_off", on=True), ("stimulator_error", "port_gone", "stimulator_silent"),
-             r"(?i)bus.?off|adapter|send", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
-             detection="driver: adapter status / send failure; node: SYNC/heartbeat lost 100 ms"),
+             knob("adapter_bus_off", on=True), ("can_adapter_error",),
+             # the host's stop cannot pass a bus-off adapter: the node zeroes by its own 100 ms consumer
+             # (host heartbeat / SYNC), counted from the last frame it got before the onset (docs/safety.md)
+             r"(?i)bus.?off", limit="device", restore=knob("adapter_bus_off", on=False), hold_s=0.4, stimulators=CAN,
+             detection="driver: the adapter's slcan error reply (BELL); node: SYNC/heartbeat lost 100 ms"),
 ]
 
 HOST = [

@@ -35,13 +35,6 @@ XFAIL = {
     ("emg_impostor", None): "documented deviation (docs/safety.md L19): LslEmgSource notices a second outlet with "
                             "the same name and source id within the resolver's period, 0.6-1.4 s (budget 100 ms); "
                             "its samples are never used",
-    ("stim_nack_burst", "rehastim2"): "stim: RehaStim2.stop() writes zero + StopChannelListMode without awaiting "
-                                      "the ack; a device that refuses them keeps stimulating at the last level",
-    ("stim_silence", "rehastim2"): "stim: the RehaStim2 driver waits 150 ms for a reply before calling the "
-                                   "device silent, so zero comes ~155 ms after the silence (budget 100 ms)",
-    ("can_adapter_bus_off", "canopen"): "can: the adapter's error reply (slcan BELL: its controller bus-off) is "
-                                        "reported as stimulator_corrupt, whose summary tells the operator 'a reply "
-                                        "was garbled (checksum or length wrong)'",
 }
 
 
@@ -52,10 +45,6 @@ MARGINAL = {
     ("sensor_stall", None): "session + stim: the stale-force limit (stale_ms 100 ms) and the governor's watchdog "
                             "(100 ms) each equal the whole 100 ms budget, so a stall is zeroed 90-105 ms after "
                             "it began: over the budget whenever the watchdog thread runs late",
-    ("can_silence", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; the "
-                                "zero reaches the node 80-100 ms after the silence, over it under load",
-    ("can_heartbeat", "canopen"): "can: the node's heartbeat is declared missing after 100 ms = the whole budget; "
-                                  "the zero reaches the node 85-100 ms after the last heartbeat, over it under load",
     ("sensor_reset", None): "session + stim: the reboot's hang is first a stall (as sensor_stall): stale_ms 100 ms "
                             "and the governor's watchdog 100 ms each equal the whole budget, so the first fault "
                             "comes 95-115 ms after the hang began (the reboot itself is reported ~1 s later, "
