@@ -34,6 +34,7 @@ def run_campaign(k: int, out: Path) -> Path:
     path = out / f"run-{k}.json"
     env = dict(os.environ, ALFS_CAMPAIGN_RESULTS=str(path), ALFS_CAMPAIGN_FULL="1")
     env.setdefault("LSLAPICFG", str(REPO / "hil_tests" / "lsl_loopback.cfg"))
+    env["LSLAPICFG"] = os.path.abspath(env["LSLAPICFG"])   # the session children run in other folders
     t0 = time.monotonic()
     p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "hil_tests/fault_campaign"],
                        cwd=REPO, env=env, capture_output=True, text=True)

@@ -65,6 +65,8 @@ def main(argv=None):
     ap.add_argument("--stimulator", default="rehastim2", choices=("rehastim2", "canopen"))
     ap.add_argument("--out", default=str(REPO / "out" / "soak"))
     args = ap.parse_args(argv)
+    os.environ.setdefault("LSLAPICFG", str(REPO / "hil_tests" / "lsl_loopback.cfg"))
+    os.environ["LSLAPICFG"] = os.path.abspath(os.environ["LSLAPICFG"])   # the session child runs elsewhere
 
     from campaign import operator_arm, wait_flowing
     from host_process import HostProcess

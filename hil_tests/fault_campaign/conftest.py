@@ -64,6 +64,9 @@ class CampaignRuns:
 def campaign_runs(tmp_path_factory, product_elf):
     if not os.environ.get("LSLAPICFG"):
         os.environ["LSLAPICFG"] = str(REPO / "hil_tests" / "lsl_loopback.cfg")
+    # the session children run in their scenario's folder: a relative path would not be found there and liblsl
+    # would fall back to its network-wide default
+    os.environ["LSLAPICFG"] = os.path.abspath(os.environ["LSLAPICFG"])
     runs = CampaignRuns(tmp_path_factory.mktemp("fault_campaign"))
     yield runs
     if runs.all:

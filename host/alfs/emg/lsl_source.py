@@ -139,7 +139,30 @@ class EmgChunk:
     clock_offset_s: float
 
 
+def check_lsl_config_file() -> None:
+    """Refuse an ``LSLAPICFG`` that names no readable file, before liblsl loads.
+
+    liblsl logs "LSLAPICFG file ... not found" and silently falls back to its default configuration, whose
+    discovery reaches the whole local network (site scope): a relative path given to a program started in
+    another folder did exactly that. A missing config is the user's choice; a config named but not found is
+    a mistake, reported naming the variable and the path.
+
+    Raises
+    ------
+    ConfigError
+        ``LSLAPICFG`` is set and is not a readable file (relative paths are taken from the current folder).
+    """
+    import os
+
+    path = os.environ.get("LSLAPICFG")
+    if path and not os.access(os.path.abspath(path), os.R_OK):
+        raise ConfigError(f"LSLAPICFG={path}: no readable LSL config there (from the folder {os.getcwd()}); "
+                          f"liblsl would fall back to its network-wide default. Give an absolute path, e.g. "
+                          f"LSLAPICFG=$PWD/hil_tests/lsl_loopback.cfg")
+
+
 def _pylsl():
+    check_lsl_config_file()
     import pylsl
 
     return pylsl

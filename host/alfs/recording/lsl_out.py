@@ -54,6 +54,8 @@ class SessionOutlets:
         """Create the outlets (if enabled), with the warning that they are visible on the network."""
         if not self.enabled or self._forces is not None:
             return self
+        from alfs.emg.lsl_source import check_lsl_config_file
+        check_lsl_config_file()
         import pylsl
 
         cfg = os.environ.get("LSLAPICFG")
