@@ -1,4 +1,5 @@
 """Helpers for the stimulation tests (imported by name: pytest puts this folder on sys.path)."""
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[3]
@@ -18,3 +19,14 @@ class FakeClock:
     def advance(self, dt: float) -> float:
         self.t += dt
         return self.t
+
+
+def wait_for(cond, timeout_s: float = 5.0, what: str = "condition", poll_s: float = 0.01):
+    """Poll ``cond()`` until it returns something true (returned) or ``timeout_s`` passes (AssertionError)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out waiting for {what}")

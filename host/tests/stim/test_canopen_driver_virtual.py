@@ -17,18 +17,13 @@ from alfs.sim.canopen_node import SimulatedCanopenNode
 from alfs.stim import canopen_profile as P
 from alfs.stim.canopen_driver import CanopenStimulator, parse_spec
 from alfs.stim.stimulator import Setpoint, from_spec
+from stim_testkit import wait_for as _wait_for
 
 NODE = 5
 
 
 def wait_for(cond, timeout_s=3.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
+    return _wait_for(cond, timeout_s, what, poll_s=0.005)
 
 
 class Sniffer(can.Listener):

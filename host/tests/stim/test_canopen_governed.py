@@ -19,19 +19,14 @@ from alfs.stim.faults import FaultKind
 from alfs.stim.governor import Governor, GovernorState
 from alfs.stim.profile import load_profile
 from stim_testkit import PROFILE_CURRENT
+from stim_testkit import wait_for as _wait_for
 
 MUSCLES = ("AD", "PD", "PM", "LBB", "LOTB", "LATB")
 TICK_S = 0.0125                               # ~80 Hz: one command per force sample
 
 
 def wait_for(cond, timeout_s=5.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.005)
-    raise AssertionError(f"timed out waiting for {what}")
+    return _wait_for(cond, timeout_s, what, poll_s=0.005)
 
 
 def activations(k):

@@ -20,19 +20,10 @@ from alfs.stim.canopen_driver import CanopenStimulator, parse_spec
 from alfs.stim import canopen_profile as P
 from alfs.stim.stimulator import Setpoint
 from stim_testkit import PROFILE_CURRENT
+from stim_testkit import wait_for
 
 NODE = 5
 ALFS = [sys.executable, "-c", "import sys; from alfs.cli import main; sys.exit(main())"]
-
-
-def wait_for(cond, timeout_s=5.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture

@@ -18,20 +18,11 @@ from alfs.sim.canopen_node import NodeProcess
 from alfs.stim import canopen_profile as P
 from alfs.stim.canopen_driver import CanopenStimulator, parse_spec
 from alfs.stim.stimulator import Setpoint
+from stim_testkit import wait_for
 
 NODE = 5
 HB_PERIOD_S = P.HOST_HEARTBEAT_PERIOD_S
 CONSUMER_S = P.HEARTBEAT_CONSUMER_MS / 1000
-
-
-def wait_for(cond, timeout_s=5.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = cond()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 @pytest.fixture
