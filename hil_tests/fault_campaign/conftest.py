@@ -54,7 +54,8 @@ class CampaignRuns:
                 self.all.append(res)
             return self.terminal[key]
         if stimulator not in self.shared:
-            res = campaign.run_session(stimulator, S.shared_plan(stimulator), self.folder / stimulator / "shared")
+            folder = self.folder / stimulator / "shared_session"   # the session all shared scenarios run in
+            res = campaign.run_session(stimulator, S.shared_plan(stimulator), folder)
             self.shared[stimulator] = {r.name: r for r in res}
             self.all.extend(res)
         return self.shared[stimulator][scenario.name]
