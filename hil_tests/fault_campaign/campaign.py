@@ -437,6 +437,7 @@ def check_recording(rig: Rig, host: HostProcess | None, path: Path, results) -> 
             for k in ("kind", "code", "source", "message"):
                 e[k] = _text(e[k])
         out["_events"] = events
+        out["recorder_disk_full_in_file"] = any(e["kind"] == "recorder" and e["code"] == "disk_full" for e in events)
         s = r.table("sensor/samples")
         in_file = set(zip(s.column("chip").tolist(), s.column("seq").tolist(), s.column("t_device_us").tolist()))
         last_rx_file = float(np.max(s.column("rx_host_s"))) if len(s) else math.nan

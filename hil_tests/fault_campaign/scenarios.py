@@ -260,7 +260,7 @@ TERMINAL = [
              detection="the device's own timeout", message_expected=False),
     Scenario("host_disk_full", "Host: disk full while recording (tmpfs filled)", "host", fill_disk,
              ("recorder_error",), r"(?i)disk|space|write|full", limit="recorder", terminal=True, hold_s=1.5,
-             detection="recorder writer process (write error)", action=r"What to do:|Free disk space"),
+             detection="recorder: free space after each flush (disk_full), else the write error", action=r"What to do:|Free disk space"),
     Scenario("stim_port_gone", "Stimulator: the port vanishes", "stimulator", knob("vanish"), ("port_gone",),
              r"(?i)port|vanish|gone", limit="device", terminal=True, hold_s=1.6, stimulators=RS2,
              detection="driver: port error; device: own watchdog"),

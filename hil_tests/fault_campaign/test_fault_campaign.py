@@ -153,8 +153,11 @@ def test_fault_scenario(campaign_runs, sc, stim):
         assert math.isnan(first_cmd_lost) or t_kill - first_cmd_lost <= 1.0, \
             "device updates older than 1 s before the kill are not in the file"
     elif sc.name == "host_disk_full":
-        # what was flushed before the disk filled is there; what came after cannot be (the disk is full)
-        assert not rec["closed_cleanly"]
+        # what was flushed before the disk filled is there; what came after may not be (the disk is full). The
+        # file closes cleanly only if the writer never hit the full disk (the current blocks still had room, the
+        # closing reserve took the close): then the disk_full fault must be in the file
+        assert not rec["closed_cleanly"] or rec.get("recorder_disk_full_in_file"), (
+            "the recording was closed cleanly on a full disk without a disk_full fault in it")
         lost_from = rec["first_missing_frame_rx_s"]
         assert math.isnan(lost_from) or lost_from >= r.onset_s - 0.25 - 0.05, (
             f"frames from {r.onset_s - lost_from:.2f} s before the disk filled are lost (flush every 0.25 s)")

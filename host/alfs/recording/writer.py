@@ -19,7 +19,12 @@ Nothing fails silently (docs/recording.md, "Faults"):
 * falling behind (more than ``max_queue_items`` records waiting, or no completed flush for
   ``max_flush_gap_s``) is a fault of kind ``behind``; records keep being accepted up to four times the bound,
   beyond which they are dropped and counted;
-* records given after the writer stopped are counted as dropped.
+* records given after the writer stopped are counted as dropped;
+* less free space on the disk than the next chunks of every table need (checked after every flush) is a fault
+  of kind ``disk_full``, before anything is lost (a chunk is allocated whole, so writes into the current ones
+  still succeed for seconds after the disk filled); a closing reserve (1 MiB beside the file, given back just
+  before the close) lets a full disk still close the file, and the closed file is opened again before the
+  recording is called closed cleanly (:mod:`alfs.recording.writer_process`).
 
 Faults are latched (``recorder.faults``), passed to ``on_fault`` once per kind (the live session maps them to
 ``FaultKind.recorder_error``: zero stimulation), and written to ``events/log`` while the writer still can.
@@ -57,6 +62,10 @@ log = logging.getLogger(__name__)
 #: few chunks and a chunk stays small (a chunk is read whole).
 DEFAULT_CHUNK_ROWS = 1024
 EMG_CHUNK_ROWS = 8192
+#: Space set aside for the close (attributes, HDF5's last metadata): ample for the file's few closing attributes.
+CLOSING_RESERVE_BYTES = 1 << 20
+#: Free space kept beyond the next chunks before the disk counts as full.
+DISK_MARGIN_BYTES = 256 << 10
 
 
 @dataclass(frozen=True)
@@ -68,7 +77,9 @@ class RecorderFault:
     kind : str
         ``write_error`` (the file could not be written; the writer stopped), ``behind`` (the writer
         did not keep up), ``bad_record`` (a record held a value its column cannot store: dropped and
-        counted, the others written), ``writer_stuck`` (the writer did not end at close).
+        counted, the others written), ``writer_stuck`` (the writer did not end at close), ``disk_full`` (less
+        free space than the next blocks need: the recording is about to fail; the writer keeps writing what
+        fits).
     message : str
         For a person: the file, what failed, what the file holds, what to do.
     path : str
@@ -231,6 +242,9 @@ class SessionRecorder:
         How long :meth:`open` waits for the writer process to create the file.
     inject_write_error : (table, rows) or None
         Tests only: the writer process fails (ENOSPC) when ``table`` would grow beyond ``rows``.
+    closing_reserve_bytes : int
+        Space allocated beside the file at the start (``.<name>.closing-reserve``) and given back just before
+        the close, so that a full disk can still close the file (docs/recording.md, "Faults").
     """
 
     def __init__(self, path, layout: RecordingLayout = RecordingLayout(), *, session_file=None, profile=None,
@@ -238,7 +252,7 @@ class SessionRecorder:
                  flush_interval_s: float = 0.25, max_flush_gap_s: float = 1.0, max_queue_items: int = 20_000,
                  on_fault=None, on_flush=None, clock=time.monotonic, overwrite: bool = False,
                  threaded: bool = True, swmr: bool = True, start_timeout_s: float = 30.0,
-                 inject_write_error: tuple | None = None):
+                 inject_write_error: tuple | None = None, closing_reserve_bytes: int = CLOSING_RESERVE_BYTES):
         self.path = Path(path)
         self.layout = layout
         if not (0 < float(flush_interval_s) <= 1.0):
@@ -260,6 +274,11 @@ class SessionRecorder:
         self._swmr = bool(swmr)
         self.start_timeout_s = float(start_timeout_s)
         self._inject_write_error = tuple(inject_write_error) if inject_write_error else None
+        if int(closing_reserve_bytes) < 0:
+            raise ConfigError(f"recording: closing_reserve_bytes must be >= 0, got {closing_reserve_bytes!r}")
+        self.closing_reserve_bytes = int(closing_reserve_bytes)
+        self.reserve_path = self.path.with_name(f".{self.path.name}.closing-reserve")
+        self._disk_need_b = 0                  # free space below this: fault disk_full (set by open)
         self._settings = {
             "session_file": _attr_text(session_file, "session file"),
             "profile": _attr_text(profile, "stimulation profile"),
@@ -319,6 +338,16 @@ class SessionRecorder:
             raise RecorderError(f"recording {p}: directory {p.parent} does not exist")
         self._t_open = self._clock()
         spec = self._file_spec()
+        self._disk_need_b = self._next_chunks_bytes(spec) + DISK_MARGIN_BYTES
+        free_b = self.free_bytes()
+        if free_b is not None and free_b < self._disk_need_b + self.closing_reserve_bytes:
+            raise RecorderError(
+                f"recording {p}: only {free_b / 2**20:.1f} MiB free on {p.parent}; at least "
+                f"{(self._disk_need_b + self.closing_reserve_bytes) / 2**20:.1f} MiB are needed to start (the next "
+                f"block of every table and the closing reserve); a session records about 20 MiB a minute. Free "
+                f"disk space or record to another disk")
+        self._make_reserve()
+        spec["reserve_path"] = str(self.reserve_path) if self.closing_reserve_bytes else None
         env = dict(os.environ)
         pkg_root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = pkg_root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -327,11 +356,13 @@ class SessionRecorder:
                                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
                                           start_new_session=True)
         except OSError as exc:
+            self._drop_reserve()
             raise RecorderError(f"recording {p}: cannot start the writer process ({exc})") from None
         reply = self._request(("create", spec), timeout_s=self.start_timeout_s)
         if reply is None or reply[0] != "ready":
             why = reply[2] if reply is not None and reply[0] == "error" else "it did not answer"
             self._kill_proc()
+            self._drop_reserve()
             raise RecorderError(f"recording {p}: cannot create the file ({why})")
         self._proc_cpu0_s = float(reply[1].get("cpu_s", 0.0))     # its start-up (imports), not writing
         self._file = True
@@ -343,6 +374,66 @@ class SessionRecorder:
         log.info("recording to %s (SWMR, flushed every %.2f s, writer process %d)", p, self.flush_interval_s,
                  self._proc.pid)
         return self
+
+    # -- disk space -------------------------------------------------------------------------------------------
+    def free_bytes(self) -> int | None:
+        """Free space for this user on the recording's file system, bytes (None: it cannot be asked)."""
+        try:
+            st = os.statvfs(self.path.parent if str(self.path.parent) else ".")
+        except OSError:
+            return None
+        return int(st.f_bavail) * int(st.f_frsize)
+
+    @staticmethod
+    def _next_chunks_bytes(spec) -> int:
+        """What the next flushes may have to allocate at once: one new chunk of every table and of the text heap."""
+        total = 16384                                  # the text heap's chunk (writer_process._create)
+        for dtype, rows, _doc, _cols in spec["tables"].values():
+            total += int(np.dtype(dtype).itemsize) * int(rows)
+        return total
+
+    def _make_reserve(self) -> None:
+        if not self.closing_reserve_bytes:
+            return
+        try:
+            fd = os.open(self.reserve_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        except OSError as exc:
+            raise RecorderError(f"recording {self.path}: cannot create the closing reserve {self.reserve_path} "
+                                f"({exc}); the directory must be writable") from None
+        try:
+            try:
+                os.posix_fallocate(fd, 0, self.closing_reserve_bytes)
+            except OSError as exc:
+                if exc.errno not in (getattr(os, "EOPNOTSUPP", 95), 22):   # a file system without fallocate
+                    raise
+                os.write(fd, b"\0" * self.closing_reserve_bytes)      # then blocks written out
+        except OSError as exc:
+            os.close(fd)
+            self._drop_reserve()
+            raise RecorderError(f"recording {self.path}: cannot set aside {self.closing_reserve_bytes} bytes for "
+                                f"closing the file ({exc}): free disk space or record to another disk") from None
+        os.close(fd)
+
+    def _drop_reserve(self) -> None:
+        try:
+            self.reserve_path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            log.warning("recording %s: the closing reserve %s could not be deleted (%s)", self.path,
+                        self.reserve_path, exc)
+
+    def _check_disk(self) -> None:
+        """After a flush: with less free space than the next chunks need, the recording is about to fail; say so
+        now (fault ``disk_full``) while the file still holds everything (the writer keeps writing what fits)."""
+        if "disk_full" in self._fault_kinds:
+            return
+        free_b = self.free_bytes()
+        if free_b is not None and free_b < self._disk_need_b:
+            self._report("disk_full", f"recording {self.path}: the disk is full ({free_b / 2**20:.2f} MiB free on "
+                                      f"{self.path.parent}, {self._disk_need_b / 2**20:.2f} MiB needed for the next "
+                                      f"blocks): the recording is about to stop. The file holds everything up to "
+                                      f"now. End this session (q), free disk space or record to another disk")
 
     def _file_spec(self) -> dict:
         """Everything the writer process needs to create the file."""
@@ -459,6 +550,7 @@ class SessionRecorder:
                              f"(disk not answering?); the file holds what was flushed before")
                 self._dead = True
                 self._file = None
+                self._drop_reserve()
                 return self._summary(False)
             self._thread = None
         elif not self._dead:
@@ -480,10 +572,11 @@ class SessionRecorder:
                 final.setdefault(key, value)
             reply = self._request(("close", final), timeout_s=max(10.0, 4 * self.max_flush_gap_s))
             if reply is not None and reply[0] == "closed":
-                clean = True
+                clean = bool(reply[1])
                 if not reply[1]:
-                    log.warning("recording %s: closing attributes not written (%s); the events/log end row says the "
-                                "recording ended normally", self.path, reply[2])
+                    self._report("write_error", f"recording {self.path}: closing the file failed ({reply[2]}). "
+                                                f"Free disk space and keep the file: what was flushed before is in "
+                                                f"it (docs/recording.md, \"Faults\")")
             elif reply is not None and reply[0] == "error":
                 self._write_failed(reply[1], reply[2], 0)
             else:
@@ -495,6 +588,7 @@ class SessionRecorder:
         self._dead = True
         self._file = None
         self._kill_proc()
+        self._drop_reserve()
         return self._summary(clean)
 
     def _summary(self, clean: bool) -> RecordingSummary:
@@ -795,6 +889,7 @@ class SessionRecorder:
                 self._behind(len(self._q))
         st.last_flush_host_s = t1
         self._flushed_rows = dict(rows)
+        self._check_disk()
         st.cycle_latencies_s.append(t1 - t0)
         if len(st.cycle_latencies_s) > 100_000:
             del st.cycle_latencies_s[:50_000]
@@ -894,3 +989,4 @@ class SessionRecorder:
                      f"The file keeps what was flushed before ({rows} rows, the first {since:.1f} s) and stays "
                      f"readable. Free disk space or record to another file.")
         self._file = None
+        self._drop_reserve()                  # the writer process is gone: nothing will close the file now

@@ -12,6 +12,13 @@ over its stdin/stdout with length-prefixed pickles (protocol 5), one message at 
 parent -> child: ``("create", spec)``, ``("batch", {table: ndarray}, text_bytes)``, ``("close", final_attrs)``
 child -> parent: ``("ready", info)`` | ``("flushed", rows, heap_n, cpu_s, write_s)`` | ``("closed", ok, message)``
 | ``("error", table, message)``. End of input (the session process died): the file is flushed and closed.
+
+Closing on a full disk: the close needs new space (attributes, the file's last metadata), and a close that fails
+half-way leaves a file HDF5 refuses to open ("already open for write": seen on a full tmpfs when the closing
+attributes were written after reopening the file). So (1) the parent keeps a closing reserve beside the file
+(``spec["reserve_path"]``, allocated at the start) which this process deletes before the close; (2) the closing
+attributes are written while the file is still in SWMR mode, so a failure there leaves the file as a kill -9
+would (readable, everything flushed in it); (3) the closed file is opened again before "closed" is reported ok.
 """
 from __future__ import annotations
 
@@ -75,11 +82,63 @@ def _create(spec):
     return f, heap, tables
 
 
+def release_reserve(spec) -> None:
+    """Delete the closing reserve (the parent made it; see alfs.recording.writer): its space is the close's."""
+    path = spec.get("reserve_path") if isinstance(spec, dict) else None
+    if path:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def write_final_attrs(f, final: dict) -> dict:
+    """The closing attributes, written while the file is still open in SWMR mode (a failure leaves the file as
+    a kill -9 would: readable, everything flushed before in it). Returns what this HDF5 would not take in SWMR
+    mode (an older library refuses new attributes there) for :func:`write_final_attrs_reopened`."""
+    deferred = {}
+    for key, value in final.items():
+        if key == "firmware_identity" and f.attrs.get("firmware_identity"):
+            continue
+        try:
+            f.attrs[key] = value
+        except Exception as exc:  # noqa: BLE001
+            if "swmr" not in str(exc).lower():      # the disk, the file: a failure (reported by the caller)
+                raise
+            deferred[key] = value                   # the library's SWMR rule: after the close then
+    return deferred
+
+
+def write_final_attrs_reopened(path, final: dict) -> tuple[bool, str]:
+    import h5py
+
+    try:
+        with h5py.File(path, "r+") as g:
+            for key, value in final.items():
+                g.attrs[key] = value
+    except Exception as exc:  # noqa: BLE001
+        return False, f"closing attributes not written after the close ({short_error(exc)})"
+    return True, ""
+
+
+def check_opens(path) -> tuple[bool, str]:
+    """The closed file opens (what the recorder tells the operator is checked, not assumed)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r"):
+            pass
+    except Exception as exc:  # noqa: BLE001
+        return False, f"the closed file does not open ({short_error(exc)})"
+    return True, ""
+
+
 def main() -> None:
     inp = sys.stdin.buffer
     out = sys.stdout.buffer
     sys.stdout = sys.stderr                       # nothing else may write on the message channel
     f = None
+    spec = {}
     current = "(layout)"
     try:
         msg = recv(inp)
@@ -94,6 +153,7 @@ def main() -> None:
                 msg = recv(inp)
             except EOFError:                       # the session process is gone: keep what arrived
                 current = "(close after the session ended)"
+                release_reserve(spec)
                 f.close()
                 f = None
                 break
@@ -119,24 +179,23 @@ def main() -> None:
                 f.flush()
                 send(out, ("flushed", dict(n), heap_n, time.process_time(), time.perf_counter() - t0))
             elif msg[0] == "close":
+                release_reserve(spec)              # the closing space (module docstring)
+                final = msg[1] or {}
+                current = "(closing attributes)"
+                deferred = write_final_attrs(f, final)
                 current = "(close)"
+                f.flush()
                 f.close()
                 f = None
                 ok, note = True, ""
-                final = msg[1]
-                if final:
-                    try:
-                        import h5py
-                        with h5py.File(spec["path"], "r+") as g:
-                            for key, value in final.items():
-                                if key == "firmware_identity" and g.attrs.get("firmware_identity"):
-                                    continue
-                                g.attrs[key] = value
-                    except Exception as exc:  # noqa: BLE001 - a viewer holding the file: the end row says it
-                        ok, note = False, short_error(exc)
+                if deferred:                       # an HDF5 that refuses attributes in SWMR mode: after the close
+                    ok, note = write_final_attrs_reopened(spec["path"], deferred)
+                if ok:
+                    ok, note = check_opens(spec["path"])
                 send(out, ("closed", ok, note))
                 break
     except Exception as exc:  # noqa: BLE001 - any failure of the file is reported, then this process ends
+        release_reserve(spec)
         try:
             send(out, ("error", current, short_error(exc)))
         except OSError:

@@ -439,7 +439,7 @@ class LiveSession:
 
     def _recorder_fault(self, fault):
         self.out(f"RECORDING FAULT: {fault.message}")
-        if fault.kind in ("write_error", "writer_stuck") and self.recorder_failure is None:
+        if fault.kind in ("write_error", "writer_stuck", "disk_full") and self.recorder_failure is None:
             self.recorder_failure = fault
             self._arm_blocks["recorder"] = (
                 f"the recording failed ({fault.message}): nothing more would be recorded. End this session (q) "
