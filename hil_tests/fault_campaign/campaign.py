@@ -147,6 +147,23 @@ class Ctx:
         self.folder = folder
         self.data: dict = {}
 
+    def flowing_moment(self, timeout_s: float = 4.0, ahead_s: float = 0.05) -> bool:
+        """Wait for a moment when current flows at the device and, by the previous push cycle at the same moment,
+        will go on flowing for `ahead_s` (the injection's own latency: a key read at the operator loop's next
+        look, a host injection point at the next tick). The six channels' maximum pauses for 10-30 ms many times
+        a push (bursts: median ~30 ms), so "flowing now" alone finds a pause a few ms later in about half of the
+        tries (12 runs of the stop key, 6 without current at the onset). True if found within the timeout;
+        otherwise the injection goes ahead and the scenario's precondition check reports it."""
+        out = self.rig.output
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            now = time.monotonic()
+            if out.flowing() and now - out.burst_start() >= 0.02 and \
+                    self.rig.stimulated_ahead_in_past_cycles(now - 0.01, ahead_s=ahead_s + 0.01):
+                return True
+            time.sleep(0.002)
+        return False
+
     # injections of the host's own points: onset = their first firing in the host
     def host_inject(self, point, value=float("nan"), duration_s=0.0, name=""):
         ident = self.host.inject(point, value, duration_s, name)
@@ -172,7 +189,7 @@ def operator_arm(host: HostProcess, timeout_s: float = 4.0) -> float:
     return t
 
 
-def wait_flowing(rig: Rig, host: HostProcess, timeout_s: float = 12.0, rearm=None) -> bool:
+def wait_flowing(rig: Rig, host: HostProcess, timeout_s: float = 20.0, rearm=None) -> bool:
     """Until the governor is armed and current flows at the device; True if it did within the timeout.
     With `rearm` (a ScenarioResult), a fault nobody injected (a loaded machine's timing fault) is noted there and
     the operator re-arms (at most 4 times)."""
@@ -187,12 +204,13 @@ def wait_flowing(rig: Rig, host: HostProcess, timeout_s: float = 12.0, rearm=Non
             continue
         if st.get("state") == "armed" and rig.output.flowing():
             c = rig.output.last()
-            # inside a burst of stimulation for >= 60 ms, at a moment of the push cycle that was stimulated for
-            # the next 120 ms in the cycle before (a fault injected now finds current flowing, not the
-            # pause between two bursts a few ms later); in the last 4 s of the wait, any burst will do
+            # inside a burst of stimulation for >= 20 ms, at a moment of the push cycle that was stimulated for
+            # the next 120 ms in the cycle before (the stimulation is established); in the last 8 s of the
+            # wait, any burst will do (the moment of the injection itself is Ctx.flowing_moment's; bursts of
+            # >= 60 ms, asked for here before, are rare enough that 12 s without one happened: 3 of ~20 runs)
             now = time.monotonic()
-            if now - c.t_s < 2.0 and now - rig.output.burst_start() >= 0.06 and (
-                    rig.stimulated_ahead_in_past_cycles(now) or now > deadline - 4.0):
+            if now - c.t_s < 2.0 and now - rig.output.burst_start() >= 0.02 and (
+                    rig.stimulated_ahead_in_past_cycles(now) or now > deadline - 8.0):
                 return True
         time.sleep(0.02)
     return False
@@ -298,6 +316,8 @@ def _run_one(sc: Scenario, res: ScenarioResult, ctx: Ctx) -> bool:
                           f"{host.state().get('state')!r}, device {rig.output.last()})")
         return False
     for attempt in range(3):
+        if not getattr(sc.inject, "times_itself", False):
+            ctx.flowing_moment()
         onset = float(sc.inject(ctx))
         res.onset_s = onset
         time.sleep(0.02)
@@ -545,7 +565,13 @@ def _commands_against_device(rig, r, events) -> dict:
             "device_nonzero_updates_not_in_file": len(unmatched_nonzero),
             "device_updates_delivered_late": len(late), "device_delivery_late_max_ms": max(late, default=0.0),
             "device_nonzero_not_in_file_first": unmatched_nonzero[:3],
-            "device_zeroings_unexplained": len(zero_unexplained), "acks_in_file": int(len(acks)),
+            "device_zeroings_unexplained": len(zero_unexplained),
+            # for each: the recorded events nearest to it (code, ms from the zeroing), to tell why
+            "device_zeroings_unexplained_first": [
+                (z, sorted(((e["code"], round(1e3 * (e["t_host_s"] - z), 1)) for e in events
+                            if abs(e["t_host_s"] - z) < 1.0), key=lambda x: abs(x[1]))[:4])
+                for z in zero_unexplained[:3]],
+            "acks_in_file": int(len(acks)),
             "last_device_update_s": dev[-1][0] if dev else math.nan,
             "last_write_in_file_s": float(np.max(we)) if len(acks) else math.nan,
             "first_device_update_not_in_file_s": min([u[0] for u in unmatched_nonzero] + zero_unexplained,

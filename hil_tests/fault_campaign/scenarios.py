@@ -120,14 +120,22 @@ def sigkill(ctx):
 
 
 def stop_key(ctx):
-    """q, typed just after the operator loop has looked for keys (it prints its plain line once a second at
-    the start of an iteration, then looks for a key): the worst moment, which the bound must cover."""
-    n = len(ctx.host.lines)
-    deadline = time.monotonic() + 3.0
-    while len(ctx.host.lines) == n and time.monotonic() < deadline:
-        time.sleep(0.002)
-    time.sleep(0.02)
+    """q, typed after the operator loop has printed its plain line (once a second, at the start of an
+    iteration, then it looks for keys) and at a moment current flows (`Ctx.flowing_moment`: the stop key ends
+    the session, so the scenario cannot be repeated if it found a pause of the stimulation). The operator
+    loop's key latency is what the bound must cover: it is measured from the key press."""
+    for _ in range(5):
+        n = len(ctx.host.lines)
+        deadline = time.monotonic() + 3.0
+        while len(ctx.host.lines) == n and time.monotonic() < deadline:
+            time.sleep(0.002)
+        time.sleep(0.02)
+        if ctx.flowing_moment(timeout_s=0.9):
+            break
     return ctx.host.key("q")
+
+
+stop_key.times_itself = True
 
 
 def fill_disk(ctx):

@@ -166,7 +166,9 @@ def test_fault_scenario(campaign_runs, sc, stim):
             f"{rec['sensor_frames_missing']} of {rec['sensor_frames_received']} frames that reached the host are "
             f"not in the file: {rec['sensor_frames_missing_first']}")
         assert rec["device_nonzero_updates_not_in_file"] == 0, rec["device_nonzero_not_in_file_first"]
-        assert rec["device_zeroings_unexplained"] == 0
+        assert rec["device_zeroings_unexplained"] == 0, (
+            f"zeroings at the device without a recorded fault/disarm/stop up to 0.5 s before (nearest events): "
+            f"{rec.get('device_zeroings_unexplained_first')}")
         assert rec["closed_cleanly"], "the recording was not closed cleanly"
         if sc.message_expected or sc.name == "host_stop_key":
             assert r.detection_ms is not None and -20.0 <= r.detection_ms <= (r.limit_ms or 1000.0) + 500.0, (

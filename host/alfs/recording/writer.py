@@ -432,8 +432,9 @@ class SessionRecorder:
         if free_b is not None and free_b < self._disk_need_b:
             self._report("disk_full", f"recording {self.path}: the disk is full ({free_b / 2**20:.2f} MiB free on "
                                       f"{self.path.parent}, {self._disk_need_b / 2**20:.2f} MiB needed for the next "
-                                      f"blocks): the recording is about to stop. The file holds everything up to "
-                                      f"now. End this session (q), free disk space or record to another disk")
+                                      f"blocks): the recording is about to stop; the file holds everything up to "
+                                      f"now. What to do: end this session (q); free disk space or record to "
+                                      f"another disk, then start a new session")
 
     def _file_spec(self) -> dict:
         """Everything the writer process needs to create the file."""

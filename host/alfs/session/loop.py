@@ -116,7 +116,7 @@ class SessionLoop:
         self._chip_t = (deque(maxlen=200), deque(maxlen=200))
         self._emg_rx = deque(maxlen=200)
         self.on_frame = None                  # optional callable(rx) for tests/benches (in the loop thread)
-        self.raising = False                  # inside Governor.fault called by this loop
+        self.raising = None                   # the thread inside Governor.fault called by this loop (its id)
         self.ending = False                   # the session is ending: inputs stop on purpose (no stale faults)
         self.emg_tap = None                   # a list: every EMG chunk (samples V, t_host_s) is appended (MVC step)
         self._pending_mvc = None              # MVC levels to apply from the next batch on (`set_mvc_levels`)
@@ -430,11 +430,13 @@ class SessionLoop:
                 fk = FaultKind(kind)
             except ValueError:
                 fk = FaultKind.exception
-            self.raising = True              # the governor's own fault event is not recorded twice
+            # the governor's own event for this fault is not recorded twice; only this thread's: a fault that
+            # another thread (the governor's watchdog) raises meanwhile is recorded by the governor's event
+            self.raising = threading.get_ident()
             try:
                 fault = self.governor.fault(fk, message)
             finally:
-                self.raising = False
+                self.raising = None
             message = fault.message
             self.last_fault = f"[{kind}] {message}"
         self._event("fault", kind, message, source, t_s)

@@ -419,8 +419,8 @@ class LiveSession:
             return
         try:
             if ev.kind == "fault":
-                if self.loop is not None and self.loop.raising:
-                    return
+                if self.loop is not None and self.loop.raising == threading.get_ident():
+                    return                      # the loop records this one itself (SessionLoop._fault)
                 code, _, detail = ev.detail.partition(": ")
                 from alfs.stim.faults import FaultKind
                 try:

@@ -98,3 +98,29 @@ def test_a_nan_emg_chunk_is_emg_invalid():
     loop.emg_batch_samples = 100
     loop._drain_emg()
     assert gov.raised == [FaultKind.emg_invalid]
+
+
+def test_a_fault_another_thread_raises_while_the_loop_raises_its_own_is_recorded():
+    """The loop records its own faults (SessionLoop._fault) and the governor's event for them is skipped; a
+    fault the governor's watchdog thread raises at the same moment (a sensor stall: stale_force and watchdog,
+    both 100 ms) must still be recorded. It was not while a bare flag said "the loop is raising": the fault
+    campaign found a zeroing at the device with no fault in the file."""
+    import threading
+    import types
+
+    from alfs.session.runner import LiveSession
+    from alfs.stim.governor import GovernorEvent
+
+    sink = _Sink()
+    fake = types.SimpleNamespace(loop=types.SimpleNamespace(raising=None, last_fault=""), sink=sink)
+    ev = GovernorEvent(1.0, "fault", "watchdog: no command for 100 ms (limit 100 ms)")
+    fake.loop.raising = threading.get_ident()          # this thread is inside Governor.fault for the loop
+    LiveSession._governor_event(fake, ev)
+    assert sink.events == []                           # the loop records it itself
+    t = threading.Thread(target=LiveSession._governor_event, args=(fake, ev))
+    t.start()
+    t.join()
+    assert sink.events == [("fault", "watchdog")]
+    fake.loop.raising = None
+    LiveSession._governor_event(fake, ev)
+    assert sink.events == [("fault", "watchdog")] * 2
