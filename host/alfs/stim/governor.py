@@ -14,9 +14,12 @@ Threads (docs/stimulation.md, "Threads"):
   it never waits for a device;
 - the writer thread: the only one that calls the driver's `_write`, which may block until the device
   acknowledges (pysciencemode waits for RehaStim2's ack);
-- the watchdog thread: every `check_s` it zeroes and stops the device if no command came for
-  ``watchdog_s`` (it fires once ``watchdog_s - check_s`` has passed, so the zero is out before
-  ``watchdog_s``), or if a `_write` has been blocked longer than ``write_timeout_s``.
+- the watchdog thread: every `check_s` (10 ms for the default 100 ms) it zeroes and stops the device if no
+  command came for ``watchdog_s`` (it fires once ``watchdog_s - check_s - stop_margin_s`` has passed:
+  on-time checks fire by ``watchdog_s - stop_margin_s``, which leaves ``stop_margin_s`` = 10 ms for the
+  thread waking late and the stop's way to the device: the zero is out at the device before ``watchdog_s``;
+  with a 20 ms period and no margin the fault campaign measured a zero 100.3 ms after a stalled loop's last
+  command), or if a `_write` has been blocked longer than ``write_timeout_s``.
 
 Zeroing never goes through the writer: `fault`, `disarm`, `pause` and the watchdog call the driver's
 `stop()` directly, which the interface contract requires to work while `_write` is blocked in another
@@ -117,6 +120,11 @@ class GovernorEvent:
     kind: str
     detail: str
 
+
+#: Time the watchdog leaves before ``watchdog_s`` for its own thread waking late (a few ms on a loaded
+#: 2-core machine) and for the stop to reach the device (a RehaStim2 stop: one packet at 115200 baud, < 1 ms
+#: on the line + USB-serial latency; a CANopen RPDO ~0.3 ms at 500 kbit/s).
+STOP_MARGIN_S = 0.01
 
 _ERROR_KINDS: tuple[tuple[type, FaultKind], ...] = (
     (StimulatorNackError, FaultKind.stimulator_nack),
@@ -259,7 +267,8 @@ class Governor:
         self._driver = stimulator
         self.limits = limits
         self.watchdog_s = float(watchdog_s)
-        self.check_s = min(0.02, self.watchdog_s / 5.0)
+        self.check_s = min(0.01, self.watchdog_s / 10.0)
+        self.stop_margin_s = min(STOP_MARGIN_S, self.watchdog_s / 10.0)
         self.write_timeout_s = float(write_timeout_s)
         self.open_timeout_s = float(open_timeout_s)
         self._clock = clock
@@ -765,7 +774,7 @@ class Governor:
         with self._lock:
             state, age = self._state, now - self._last_cmd_t
             started = self._write_started
-        if state is GovernorState.armed and age >= self.watchdog_s - self.check_s - _EPS:
+        if state is GovernorState.armed and age >= self.watchdog_s - self.check_s - self.stop_margin_s - _EPS:
             return self.fault(FaultKind.watchdog, f"no command for {age * 1000:.0f} ms "
                                                   f"(limit {self.watchdog_s * 1000:.0f} ms)")
         if started is not None and now - started > self.write_timeout_s and state is not GovernorState.fault:

@@ -150,8 +150,16 @@ def test_governor_watchdog_zeroes_the_node(profile):
             t_last = time.monotonic()                          # the control loop stops here
             wait_for(lambda: gov.state is GovernorState.fault, what="the watchdog")
             assert gov.faults[0].kind is FaultKind.watchdog
-            zero = wait_for(lambda: [e for e in node.log.of("output") if e["t"] > t_last
-                                     and e["currents_ma"] == [0.0] * 8], what="zero at the node")[0]
+            def zeros_after_stop():
+                return [e for e in node.log.of("output") if e["t"] > t_last and e["currents_ma"] == [0.0] * 8]
+            try:
+                zeros = wait_for(zeros_after_stop, what="zero at the node")
+            except AssertionError:
+                zeros = []
+            assert zeros, (f"no zero at the node after the loop stopped at t={t_last:.4f}; faults "
+                           f"{[(f.kind.name, f.t_s, f.detail) for f in gov.faults]}; the node's last outputs "
+                           f"{node.log.of('output')[-4:]}")
+            zero = zeros[0]
             # the watchdog stops the node (NMT stop) or the node's own setpoint deadline got there first
             assert zero["reason"] in ("NMT stop", "fault SETPOINT_TIMEOUT", "sync")
             assert zero["t"] - t_last < 0.1 + 0.05

@@ -169,8 +169,8 @@ def test_watchdog_zeroes_and_stops_within_its_period(profile, clock):
     gov.arm("t")
     step(gov, clock, FULL)
     t_last = clock.t
-    # the watchdog thread checks every check_s (20 ms for a 100 ms watchdog)
-    assert gov.check_s == pytest.approx(0.02)
+    # the watchdog thread checks every check_s (10 ms for a 100 ms watchdog)
+    assert gov.check_s == pytest.approx(0.01)
     while clock.t < t_last + gov.watchdog_s - 1e-9:
         clock.advance(gov.check_s)
         gov._service_watchdog()
@@ -180,13 +180,33 @@ def test_watchdog_zeroes_and_stops_within_its_period(profile, clock):
     assert max(currents(sim.output_at(t_last + gov.watchdog_s))) == 0.0
 
 
+@pytest.mark.parametrize("phase", [0.0, 0.3, 0.7, 0.999])
+def test_watchdog_stop_leaves_its_delivery_margin_at_any_phase_of_its_checks(profile, clock, phase):
+    """Whatever the phase of the watchdog's checks against the last command, the stop goes out by
+    watchdog_s - stop_margin_s (10 ms left for a late check and the stop's way to the device), so the zero at
+    the device is within the watchdog's time. (With a 20 ms period and no margin the fault campaign measured
+    100.3 ms for a 100 ms watchdog.)"""
+    gov, sim = make(fast(profile), clock)
+    gov.arm("t")
+    step(gov, clock, FULL)
+    t_last = clock.t
+    assert gov.stop_margin_s == pytest.approx(0.01)
+    clock.advance(phase * gov.check_s)
+    while gov.state is not GovernorState.fault and clock.t < t_last + 1.0:
+        gov._service_watchdog()
+        clock.advance(gov.check_s)
+    stop = [r for r in sim.received if r.what == "stop"][-1]
+    assert stop.t_s - t_last <= gov.watchdog_s - gov.stop_margin_s + 1e-9
+    assert stop.t_s - t_last >= gov.watchdog_s - gov.check_s - gov.stop_margin_s - 1e-9   # not early
+
+
 def test_watchdog_quiet_while_commands_flow_or_disarmed(profile, clock):
     gov, sim = make(fast(profile), clock)
     for _ in range(50):          # disarmed: no commands needed
         clock.advance(0.05)
         assert gov._service_watchdog() is None
     gov.arm("t")
-    for _ in range(200):         # commands every 75 ms (< watchdog - check = 80 ms)
+    for _ in range(200):         # commands every 75 ms (< watchdog - check - stop margin = 80 ms)
         step(gov, clock, FULL, dt=0.075)
         assert gov._service_watchdog() is None
     assert gov.state is GovernorState.armed
