@@ -534,6 +534,9 @@ def _commands_against_device(rig, r, events) -> dict:
     dev = _device_updates(rig)
     zero_events = sorted(e["t_host_s"] for e in events if e["kind"] == "fault" or e["code"] in
                          ("disarm", "pause", "stop", "ending", "operator_stop"))
+    # the driver opens the device with every channel at zero before anything is armed (a CANopen node is
+    # enabled with zero setpoints, not through a governed write): a zero before the first arm is its start
+    first_arm = min((e["t_host_s"] for e in events if e["code"] == "arm"), default=math.inf)
     unmatched_nonzero, zero_unexplained, matched, late = [], [], 0, []
     used = np.zeros(len(acks), bool)
     for t, vals in dev:
@@ -559,6 +562,8 @@ def _commands_against_device(rig, r, events) -> dict:
             unmatched_nonzero.append((round(t, 4), [float(v) for v in vals],
                                       None if k is None else f"nearest write with these values: "
                                       f"{1e3 * (t - we[k]):+.1f} ms after its end, {'used' if used[k] else 'unused'}"))
+        elif t < first_arm:
+            continue
         elif not any(0 <= t - z <= 0.5 for z in zero_events):
             zero_unexplained.append(round(t, 4))
     return {"device_updates": len(dev), "device_updates_in_file": matched,
