@@ -9,12 +9,12 @@ other's last value). Everything else is the link's own (attributes are forwarded
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
 from pathlib import Path
 
+from alfs.recording.link_events import LinkEventTap
 from alfs.recording.schema import RecordingLayout
 from alfs.recording.writer import SessionRecorder
 
@@ -49,9 +49,7 @@ class RecordedLink:
                                         **(recorder_kw or {}))
         self._converter = None
         self._last_counts = [None, None]
-        self._seen_outages = 0
-        self._open_outage = None
-        self._next_counters = 0.0
+        self._tap = LinkEventTap(link, self.recorder, counters_interval_s)
         self.frames = 0
 
     def __getattr__(self, name):
@@ -80,9 +78,7 @@ class RecordedLink:
         """Close the link, then the recording (the ongoing outage and the final counters recorded)."""
         self._link.close()
         now = self._clock()
-        self._poll(now, force=True)
-        if self._open_outage is not None:
-            self.recorder.outage(self._open_outage)          # still down at the end: its end is NaN
+        self._tap.close(now)                                  # an outage still going on: its end is NaN
         if error is not None:
             self.recorder.link_event("ended", f"{type(error).__name__}: {error}", now)
         return self.recorder.close()
@@ -115,7 +111,7 @@ class RecordedLink:
             self.frames += 1
             self.recorder.sensor_frame(rx)
             self._forces(rx)
-        self._poll(now)
+        self._tap.poll(now)
         return rx
 
     def __iter__(self):
@@ -137,37 +133,3 @@ class RecordedLink:
         tn, rn = self._converter.counts_to_force_n(self._last_counts[0], self._last_counts[1])
         self.recorder.append("forces/samples", t_host_s=rx.t_host_s if rx.t_host_s is not None else rx.rx_host_s,
                              chip=chip, seq=f.seq, tangential_n=float(tn), radial_n=float(rn))
-
-    def _poll(self, now, force=False):
-        stats = getattr(self._link, "stats", None)
-        if stats is None:
-            return
-        outages = stats.outages
-        while self._seen_outages < len(outages):
-            o = outages[self._seen_outages]
-            self._seen_outages += 1
-            self.recorder.link_event("lost", o.reason, o.start_host_s)
-            self._open_outage = o
-        o = self._open_outage
-        if o is not None and o.end_host_s is not None:
-            self.recorder.link_event("back", f"data again after {o.end_host_s - o.start_host_s:.2f} s "
-                                             f"({o.reopen_attempts} reopen attempts)", o.end_host_s)
-            self.recorder.outage(o)
-            self._open_outage = None
-        if force or now >= self._next_counters:
-            self._next_counters = now + self.counters_interval_s
-            counters = {}
-            dec = getattr(self._link, "decoder", None)
-            if dec is not None:
-                d = dataclasses.asdict(dec.stats) if dataclasses.is_dataclass(dec.stats) else dict(vars(dec.stats))
-                for k, v in d.items():
-                    if isinstance(v, (list, tuple)):
-                        for i, x in enumerate(v):
-                            counters[f"{k}_{i}"] = x
-                    elif isinstance(v, (int, float)):
-                        counters[k] = v
-            for k in ("opens", "reconnects", "open_failures", "bytes_read", "queue_overflows", "unmatched_replies",
-                      "commands_sent"):
-                if isinstance(getattr(stats, k, None), int):
-                    counters["link_" + k] = getattr(stats, k)
-            self.recorder.counters(now, counters)

@@ -85,12 +85,13 @@ class SessionLoop:
 
     def __init__(self, pipeline, link, sink, governor=None, emg=None,
                  frequency_hz: float = 0.0, injector: FaultInjector = NO_FAULTS, clock=time.monotonic,
-                 wait_s: float = 0.01, tap=None, outlets=None):
+                 wait_s: float = 0.01, tap=None, outlets=None, link_tap=None):
         self.pipeline = pipeline
         self.link = link
         self.sink = sink
         self.governor = governor
         self.tap = tap
+        self.link_tap = link_tap              # LinkEventTap: the link's events/outages/counters, polled here
         self.outlets = outlets
         self.emg = emg
         self.frequency_hz = float(frequency_hz)
@@ -194,7 +195,19 @@ class SessionLoop:
                 self._fault(f.kind, message, now, "session")
             self._emg_conditions(now)
             self._poll_ack(now)
+            self._poll_link(now)
         return n
+
+    def _poll_link(self, now: float) -> None:
+        """The link's outages and counters into the recording (queued, never waits on the disk). A failure
+        here is logged once and ends this bookkeeping only: the recorder reports its own faults."""
+        if self.link_tap is None:
+            return
+        try:
+            self.link_tap.poll(now)
+        except Exception:
+            log.exception("link events not recorded from now on")
+            self.link_tap = None
 
     def _link_cause(self, message: str, now: float) -> str:
         """A stale force's message, told why when the sensor link knows: its port was closed (an outage in

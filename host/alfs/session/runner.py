@@ -47,6 +47,7 @@ import numpy as np
 from alfs.errors import ArmRefusedError, ConfigError, LinkError, StimulatorError
 from alfs.model.parameters import MUSCLE_NAMES
 from alfs.protocol.frames import HealthFrame, IdentifyFrame, SampleFrame
+from alfs.recording.link_events import LinkEventTap
 from alfs.session.build import PipelineInputs, build_pipeline, stimulated_muscles
 from alfs.session.faults import NO_FAULTS, FaultInjector
 from alfs.session.governor_replay import limits_to_json
@@ -187,6 +188,7 @@ class LiveSession:
         self.recorder = None
         self.sink = None
         self.loop = None
+        self.link_tap = None                   # LinkEventTap: link/events, link/outages, link/counters
         self.pipeline = None
         self.inputs = None
         self.warnings: list[str] = []
@@ -286,7 +288,7 @@ class LiveSession:
             self.sink.event("warning", "lsl_out", text, "session", self.clock())
         self.loop = SessionLoop(self.pipeline, self.link, self.sink, self.governor, self.emg,
                                 self.profile.frequency_hz, self.injector, self.clock, tap=self.tap,
-                                outlets=self.outlets)
+                                outlets=self.outlets, link_tap=self.link_tap)
         self.loop.set_first_frame_index(len(tee.kept))
         self.loop.on_health = self._on_health
         self.loop.expected_board_id = int(identify.board_id) if identify is not None else None
@@ -396,6 +398,10 @@ class LiveSession:
             firmware_identity=ident, attrs=attrs, on_fault=self._recorder_fault, clock=self.clock)
         self.recorder.open()
         self.sink = SessionSink(self.recorder, self.profile.modulation, self.injector)
+        # the link's events, outages and counters as `alfs stream --record` records them (the loop polls it)
+        self.link_tap = LinkEventTap(self.link, self.recorder)
+        self.recorder.link_event("open", f"{getattr(self.link, 'port', '?')} at "
+                                         f"{getattr(self.link, 'baudrate', '?')} baud", self.clock())
 
     def _resolved_devices(self) -> dict:
         """The ports as given and where they lead (a symlink such as /dev/serial/by-id/..., or a pty)."""
@@ -648,7 +654,8 @@ class LiveSession:
         if self.outlets is not None:
             self.outlets.close()
         try:
-            self._record_link_outages()
+            if self.link_tap is not None and self.recorder is not None:
+                self.link_tap.close(self.clock())       # the last counters; an outage going on (end NaN)
         except Exception:
             log.exception("link outages not recorded")
         rec = self.recorder.close() if self.recorder is not None else None
@@ -667,10 +674,3 @@ class LiveSession:
             caps={ch: c for ch, (c, _) in self.governor.caps.items()} if self.governor is not None else {},
             recorder_failed_at_s=failed_at)
         return self._summary
-
-    def _record_link_outages(self):
-        stats = getattr(self.link, "stats", None)
-        if stats is None or self.recorder is None:
-            return
-        for o in stats.outages:
-            self.recorder.outage(o)
