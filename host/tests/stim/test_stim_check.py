@@ -146,3 +146,24 @@ def test_missing_profile_names_the_file(tmp_path):
     r = subprocess.run([*ALFS, "stim-check", "--profile", str(tmp_path / "nobody.toml"), "--stimulator", "sim"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "nobody.toml: cannot read the stimulation profile" in r.stderr
+
+
+def test_a_measurement_on_the_simulated_canopen_node(person, tmp_path):
+    """The same procedure on the CANopen node process behind its simulated slcan adapter (as a CANable): the
+    thresholds are the hand count of the keys, and the node's own log shows the staircase it pulsed."""
+    from alfs.sim.canopen_node import NodeProcess
+    with NodeProcess(5, tmp_path) as proc:
+        t_start = time.monotonic()
+        keys = "+" * 12 + "t" + "+" * 9 + "m\n"
+        r = stim_check(person, f"canopen:slcan:{proc.port}:node=5:settle_s=0", keys, "--channels", "4",
+                       timeout=120)
+        assert r.returncode == 0, r.stdout + r.stderr
+        pulsed = [e["pulsed_ma"] for e in proc.events() if e["ev"] == "sync" and e["t"] > t_start]
+        outputs = [e["currents_ma"] for e in proc.events() if e["ev"] == "output" and e["t"] > t_start]
+    new = load_profile(person)
+    assert new.version == 2
+    assert (new.channel(4).threshold_ma, new.channel(4).max_comfortable_ma) == (12.0, 21.0)
+    c4 = [p[3] for p in pulsed if p[3] > 0]
+    assert c4 == sorted(c4) and max(c4) == 21 and set(range(1, 22)) <= {round(c) for c in c4}
+    assert all(sum(1 for v in p if v > 0) <= 1 for p in pulsed)       # one channel at a time
+    assert outputs and not any(outputs[-1])                             # the node's output ended at zero
