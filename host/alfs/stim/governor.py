@@ -122,7 +122,7 @@ class GovernorEvent:
 
 
 #: Time the watchdog leaves before ``watchdog_s`` for its own thread waking late (a few ms on a loaded
-#: 2-core machine) and for the stop to reach the device (a RehaStim2 stop: one packet at 115200 baud, < 1 ms
+#: 2-core machine) and for the stop to reach the device (a RehaStim2 stop: one packet at 460800 baud, < 1 ms
 #: on the line + USB-serial latency; a CANopen RPDO ~0.3 ms at 500 kbit/s).
 STOP_MARGIN_S = 0.01
 
