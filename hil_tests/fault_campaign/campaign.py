@@ -539,17 +539,27 @@ def _commands_against_device(rig, r, events) -> dict:
     first_arm = min((e["t_host_s"] for e in events if e["code"] == "arm"), default=math.inf)
     unmatched_nonzero, zero_unexplained, matched, late = [], [], 0, []
     used = np.zeros(len(acks), bool)
-    for t, vals in dev:
+    failed = ~np.asarray(okc, bool) if len(acks) else np.zeros(0, bool)
+
+    def same(k, vals, present):
+        # a write that failed part-way (CANopen: the adapter went bus-off between its RPDOs) delivered only
+        # some channel pairs: the device's update matches the write's command on the channels it received
+        if failed[k] and not all(present):
+            m = np.asarray(present, bool)
+            return bool(np.allclose(np.asarray(cur[k])[m], np.asarray(vals)[m], atol=1e-6))
+        return bool(np.allclose(cur[k], vals, atol=1e-6))
+
+    for t, vals, present in dev:
         slack = 0.0 if rig.stimulator == "rehastim2" else 0.05
         cand = np.flatnonzero((ws <= t + 1e-4) & (t <= we + slack) & ~used) if len(acks) else []
-        hit = [k for k in cand if np.allclose(cur[k], vals, atol=1e-6)]
+        hit = [k for k in cand if same(k, vals, present)]
         if not hit and len(acks):
             # delivered late: the write returned (the bytes were in the adapter's pty) but the simulated adapter /
             # node, processes on a loaded machine, took longer than the slack to pass it on. The command is in
             # the file all the same (same values, the earliest unused write that began before the device got
             # it, at most LATE_DELIVERY_S before); the delay is the bench's, counted and reported, not hidden
             cand = np.flatnonzero((ws <= t + 1e-4) & (t - we <= LATE_DELIVERY_S) & ~used)
-            hit = [k for k in cand if np.allclose(cur[k], vals, atol=1e-6)]
+            hit = [k for k in cand if same(k, vals, present)]
             if hit:
                 late.append(round(1e3 * (t - we[hit[0]]), 1))
         if hit:
@@ -592,7 +602,7 @@ def _device_updates(rig):
         for e in ev:
             if e.get("ev") == "rx" and e.get("cmd") == "StartChannelListMode" and "channels" in e:
                 cur = [c["current_ma"] for c in e["channels"]]
-                out.append((float(e["t_s"]), cur[:len(chans)]))
+                out.append((float(e["t_s"]), cur[:len(chans)], [True] * len(chans)))
         return out
     # CANopen: one RPDO per channel pair, all pairs of one write share the alive counter
     group, last_counter = None, None
@@ -608,7 +618,8 @@ def _device_updates(rig):
             group[1][int(ch)] = float(ma)
     if group is not None:
         out.append(group)
-    return [(t, [m.get(c, 0.0) for c in chans]) for t, m in out]
+    # (t, currents, which channels this update carried: a write cut short by a bus-off carries only some pairs)
+    return [(t, [m.get(c, 0.0) for c in chans], [c in m for c in chans]) for t, m in out]
 
 
 def results_json(results, path: Path, extra: dict | None = None):
