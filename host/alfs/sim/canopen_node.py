@@ -13,6 +13,8 @@ Three layers, each usable alone:
 - `main` / `NodeProcess`: the node in its own process behind a simulated slcan adapter on a pty
   (`alfs.sim.slcan_adapter`), with a Unix control socket (mode 0600) for the fault knobs:
   ``python -m alfs.sim.canopen_node --node 5`` prints the pty to open with python-can's ``slcan``.
+  Knobs: EMCY, heartbeat off, SDO error replies, silence, reply delay (`SimulatedCanopenNode.set_reply_delay`),
+  corrupt bytes to the host (`SlcanPtyAdapter.set_corruption`), node bus-off, adapter bus-off, vanish.
 
 Safety behaviour (what a real node must do, and what the tests check): pulses only on SYNC and only
 with a fresh setpoint (alive counter changed since the previous SYNC); all channels zero and a
@@ -639,6 +641,74 @@ class _RuntimeTx:
             self._send(pdo_map.cob_id, bytes(pdo_map.data))
 
 
+class _DelayLine:
+    """The node's transmit queue for the reply-delay knob: every frame leaves `delay_s` after it was sent.
+
+    A slow node firmware or a congested gateway: heartbeats, TPDOs, SDO answers and EMCY reach the host
+    late, in their order (no frame overtakes another, also when the delay changes); what the node
+    receives is not delayed. With no delay and nothing queued a frame goes at once, on the caller's thread.
+    `may_send` is asked again when a held frame is due (silence or bus-off meanwhile drop it).
+    """
+
+    def __init__(self, send: Callable[[int, bytes, bool], None], may_send: Callable[[], bool]) -> None:
+        self._send = send
+        self._may_send = may_send
+        self.delay_s = 0.0
+        self.delayed_frames = 0
+        self._queue: deque[tuple[float, int, bytes, bool]] = deque()
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    def put(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        with self._cond:
+            if self.delay_s <= 0.0 and not self._queue:
+                direct = True
+            else:
+                direct = False
+                self._queue.append((time.monotonic() + self.delay_s, can_id, bytes(data), remote))
+                self.delayed_frames += 1
+                self._ensure_thread()
+                self._cond.notify()
+        if direct:
+            self._send(can_id, data, remote)
+
+    def _ensure_thread(self) -> None:
+        if self._thread is None and not self._closed:
+            self._thread = threading.Thread(target=self._run, name="sim-canopen-delay", daemon=True)
+            self._thread.start()
+
+    def _next_due(self) -> tuple[int, bytes, bool] | None:
+        """Wait for the head frame's time; None when closed."""
+        with self._cond:
+            while not self._closed:
+                if self._queue:
+                    wait = self._queue[0][0] - time.monotonic()
+                    if wait <= 0:
+                        return self._queue.popleft()[1:]
+                    self._cond.wait(wait)
+                else:
+                    self._cond.wait()
+            return None
+
+    def _run(self) -> None:
+        while (frame := self._next_due()) is not None:
+            if not self._may_send():
+                continue
+            try:
+                self._send(*frame)
+            except (can.CanError, RuntimeError) as exc:
+                log.warning("simulated node: delayed send 0x%03X failed: %s", frame[0], exc)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._queue.clear()
+            self._cond.notify_all()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+
+
 class SimulatedCanopenNode:
     """The profile node on a python-can bus: `start()`, fault knobs, `close()`.
 
@@ -709,6 +779,7 @@ class SimulatedCanopenNode:
         self._wake.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
+        self._delay.close()
         try:
             self.network.disconnect()
         except Exception:
@@ -813,19 +884,33 @@ class SimulatedCanopenNode:
             self.logic.set_bus_off(bool(on), t)
         return t
 
+    def set_reply_delay(self, delay_ms: float) -> None:
+        """Everything the node transmits (heartbeat, TPDOs, SDO answers, EMCY) reaches the bus `delay_ms`
+        late (0: at once again); the node still receives and acts at once."""
+        delay_ms = float(delay_ms)
+        if not 0.0 <= delay_ms <= 60_000.0:
+            raise ValueError(f"delay_ms {delay_ms}: expected 0-60000")
+        with self._lock:
+            self._delay.delay_s = delay_ms / 1000.0
+            self.logic._event(self.clock(), "knob", knob="delay", delay_ms=delay_ms)
+
+    def _may_transmit(self) -> bool:
+        return not (self.silent or self.logic.bus_off)
+
     def _gate_transmissions(self) -> None:
-        # canopen's SdoServer answers through network.send_message: silence and bus-off drop those too
-        send = self.network.send_message
+        # canopen's SdoServer answers through network.send_message: silence, bus-off and the reply delay
+        # apply to those too
+        self._delay = _DelayLine(self.network.send_message, self._may_transmit)
 
         def gated(can_id, data, remote=False):
-            if self.silent or self.logic.bus_off:
-                return
-            send(can_id, data, remote)
+            if self._may_transmit():
+                self._delay.put(can_id, data, remote)
         self.network.send_message = gated
 
     def snapshot(self) -> dict:
         with self._lock:
-            return self.logic.snapshot() | {"silent": self.silent}
+            return self.logic.snapshot() | {"silent": self.silent, "reply_delay_ms": self._delay.delay_s * 1000,
+                                            "delayed_frames": self._delay.delayed_frames}
 
 
 # ================================================================================================
@@ -901,7 +986,8 @@ def control(path: str | Path, cmd: str, timeout_s: float = 5.0, **args) -> dict:
     return json.loads(data)
 
 
-KNOBS = ("emcy", "heartbeat", "error_replies", "silence", "bus_off", "adapter_bus_off", "vanish", "status")
+KNOBS = ("emcy", "heartbeat", "error_replies", "silence", "delay", "corrupt", "bus_off", "adapter_bus_off",
+         "vanish", "status")
 
 #: `alfs sim-stimulator canopen` (the command finds simulated stimulators by these three names)
 SIM_STIMULATOR_KIND = "canopen"
@@ -942,6 +1028,10 @@ class NodeProcessRuntime:
             self.node.set_error_replies(on)
         elif cmd == "silence":
             self.node.set_silence(on)
+        elif cmd == "delay":
+            self.node.set_reply_delay(req.get("delay_ms", 0) if on else 0)
+        elif cmd == "corrupt":
+            return self._corrupt(req, on)
         elif cmd == "bus_off":
             return {"ok": True, "t": self.node.set_bus_off(on)}
         elif cmd == "adapter_bus_off":
@@ -953,10 +1043,21 @@ class NodeProcessRuntime:
             threading.Timer(0.2, self.done.set).start()
             return {"ok": True, "t": t}
         elif cmd == "status":
-            return {"ok": True, "status": self.node.snapshot(), "adapter_commands": len(self.adapter.protocol.commands_seen)}
+            return {"ok": True, "status": self.node.snapshot(), "adapter_commands": len(self.adapter.protocol.commands_seen),
+                    "adapter_corrupted_bytes": self.adapter.corrupted_bytes}
         else:
             return {"ok": False, "error": f"unknown command {cmd!r}, expected one of {', '.join(KNOBS)}"}
         return {"ok": True, "t": self.node.clock()}
+
+    def _corrupt(self, req: dict, on: bool) -> dict:
+        """The adapter spoils bytes it sends to the host (``byte_fraction`` 0-1, ``burst_bytes`` N,
+        optional ``seed``); ``"on": false`` ends it. Logged as a knob event with the node time."""
+        fraction = float(req.get("byte_fraction", 0.0)) if on else 0.0
+        burst = int(req.get("burst_bytes", 0)) if on else 0
+        self.adapter.set_corruption(fraction, burst, req.get("seed"))
+        t = self.node.clock()
+        self.node.log({"t": t, "ev": "knob", "knob": "corrupt", "byte_fraction": fraction, "burst_bytes": burst})
+        return {"ok": True, "t": t}
 
     def close(self) -> None:
         if self.control is not None:

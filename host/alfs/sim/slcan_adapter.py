@@ -6,12 +6,17 @@ CANable's ``/dev/ttyACM0``; on the other side the adapter puts the frames on a p
 The protocol itself is `alfs.sim.slcan_protocol` (no I/O); this module only moves bytes.
 
 `vanish()` closes the pty as an unplugged adapter would (the host's reads then fail).
+`set_corruption()` flips bits in the bytes sent to the host, as a flaky USB-serial line would: a
+fraction of all bytes (noise) and/or the next N bytes (a burst). The slcan lines carry no checksum,
+so a flipped bit gives either a line that is not slcan or a well-formed frame with a wrong id, length
+or data; the host must not act on either as on a good frame.
 """
 from __future__ import annotations
 
 import errno
 import logging
 import os
+import random
 import select
 import threading
 import time
@@ -58,6 +63,10 @@ class SlcanPtyAdapter:
         self._lock = threading.Lock()            # protocol state and pty writes
         self._out = bytearray()                  # lines not yet taken by the pty (never a partial line lost)
         self._stop = threading.Event()
+        self.corrupt_byte_fraction = 0.0         # corruption knob: probability per byte sent to the host
+        self.corrupt_burst_bytes = 0             # ... and the next N bytes sent to the host, each
+        self.corrupted_bytes = 0                 # bytes spoiled so far (status, tests)
+        self._rng = random.Random()
         self._threads = [threading.Thread(target=self._host_to_bus, name="slcan-host-rx", daemon=True),
                          threading.Thread(target=self._bus_to_host, name="slcan-bus-rx", daemon=True)]
         self.closed = False
@@ -77,6 +86,19 @@ class SlcanPtyAdapter:
     def set_error_replies(self, on: bool) -> None:
         with self._lock:
             self.protocol.error_replies = bool(on)
+
+    def set_corruption(self, byte_fraction: float = 0.0, burst_bytes: int = 0, seed: int | None = None) -> None:
+        """Spoil bytes sent to the host: each with probability `byte_fraction` (0-1), and the next
+        `burst_bytes` bytes all; (0, 0) turns it off. `seed` makes the pattern repeatable."""
+        if not 0.0 <= byte_fraction <= 1.0:
+            raise ValueError(f"byte_fraction {byte_fraction}: expected 0-1")
+        if burst_bytes < 0:
+            raise ValueError(f"burst_bytes {burst_bytes}: expected >= 0")
+        with self._lock:
+            self.corrupt_byte_fraction = float(byte_fraction)
+            self.corrupt_burst_bytes = int(burst_bytes)
+            if seed is not None:
+                self._rng.seed(seed)
 
     def vanish(self) -> None:
         """Close the pty as an unplugged USB adapter: the host's next read or write fails."""
@@ -123,9 +145,24 @@ class SlcanPtyAdapter:
         """
         if len(self._out) + len(data) > MAX_BACKLOG:
             return False
-        self._out += data
+        self._out += self._corrupt(data)
         self._flush_host()
         return True
+
+    def _corrupt(self, data: bytes) -> bytes:
+        """The corruption knob on the wire to the host: one random bit flipped per spoiled byte (a
+        noisy UART line; CR and BELL may be hit too, which splits or merges lines)."""
+        if not (self.corrupt_burst_bytes or self.corrupt_byte_fraction):
+            return data
+        out = bytearray(data)
+        for i in range(len(out)):
+            if self.corrupt_burst_bytes:
+                self.corrupt_burst_bytes -= 1
+            elif not self._rng.random() < self.corrupt_byte_fraction:
+                continue
+            out[i] ^= 1 << self._rng.randrange(8)
+            self.corrupted_bytes += 1
+        return bytes(out)
 
     def _flush_host(self) -> None:
         while self._out:

@@ -39,6 +39,7 @@ import logging
 import math
 import os
 import queue
+import re
 import threading
 import time
 from dataclasses import dataclass
@@ -159,10 +160,39 @@ def parse_spec(rest: str) -> CanopenSpec:
 
 
 # -- slcan: python-can's bus, plus noticing the adapter's error replies -------------------------------
+#: What a classic-CAN slcan adapter sends the host, whole (terminator included): a received frame (data
+#: length exactly its DLC, upper-case hex, an optional 4-digit ``Z1`` time stamp), or a reply (CR, BELL,
+#: ``z``/``Z`` transmit confirmations, ``F``/``V``/``N`` answers). slcan lines have no checksum, so this
+#: grammar is the host's only check of a line from a disturbed serial link: python-can's own parser
+#: accepts a frame whose data is shorter than its DLC, ignores trailing junk and drops unknown lines
+#: silently.
+_SLCAN_DATA_LINE = re.compile(r"(?:t[0-7][0-9A-F]{2}|[Tx][01][0-9A-F]{7})([0-8])([0-9A-F]*)")
+_SLCAN_REMOTE_LINE = re.compile(r"(?:r[0-7][0-9A-F]{2}|R[01][0-9A-F]{7})[0-8](?:[0-9A-F]{4})?")
+_SLCAN_REPLY_LINE = re.compile(r"[zZ]?|F[0-9A-F]{2}|[VN][0-9A-Za-z]{4}")
+
+
+def slcan_line_problem(line: str) -> str | None:
+    """Why `line` (as python-can's ``_read`` returns it, terminator included) is not a line an slcan
+    adapter sends; None when it is well-formed."""
+    if line == "\a":
+        return None
+    body, end = line[:-1], line[-1:]
+    if end != "\r":
+        return "not ended by CR"
+    data = _SLCAN_DATA_LINE.fullmatch(body)
+    if data is not None:
+        n_hex, dlc = len(data.group(2)), int(data.group(1))
+        return None if n_hex in (2 * dlc, 2 * dlc + 4) else f"DLC {dlc} but {n_hex} hex digits"
+    if _SLCAN_REMOTE_LINE.fullmatch(body) or _SLCAN_REPLY_LINE.fullmatch(body):
+        return None
+    return "not a classic-CAN slcan frame or reply"
+
+
 def _make_slcan_bus(port: str, bitrate: int, settle_s: float, on_error_reply: Callable[[], None],
                     on_garbled: Callable[[Exception], None] = lambda exc: None) -> can.BusABC:
     """python-can's slcan bus; the adapter's BELL replies (transmit refused) are reported, and so is a
-    garbled line (which would otherwise end python-can's receive thread with a ValueError).
+    garbled line (`slcan_line_problem`: dropped, never made into a frame; otherwise python-can would end
+    its receive thread with a ValueError, or pass on a frame with missing data).
 
     python-can's slcanBus reads the adapter's replies but drops BELL silently; a Lawicel adapter
     answers BELL to a frame it cannot transmit (closed or bus-off), which the host must hear at once.
@@ -173,7 +203,20 @@ def _make_slcan_bus(port: str, bitrate: int, settle_s: float, on_error_reply: Ca
 
     class _SlcanBus(slcanBus):
         def _read(self, timeout):
-            line = super()._read(timeout)
+            try:
+                line = super()._read(timeout)
+            except can.CanOperationError as exc:
+                if not isinstance(exc.__cause__, UnicodeDecodeError):
+                    raise
+                # a byte that is not ASCII: python-can raises and keeps the bad bytes in its buffer, so
+                # every later line would fail too (read as "adapter gone"); drop that line, report it
+                line, self._buffer[:] = bytes(self._buffer).decode("ascii", "replace"), b""
+            problem = slcan_line_problem(line) if line else None
+            if problem is not None:
+                # never passed on: python-can would make a frame of what it can parse, or drop it silently
+                shown = repr(line) if len(line) <= 40 else f"{line[:32]!r}... ({len(line)} characters)"
+                on_garbled(ValueError(f"{shown}: {problem}"))
+                return ""
             if line == "\a":
                 on_error_reply()
             self.last_line = line
@@ -753,7 +796,9 @@ class CanopenStimulator(Stimulator):
                         f"by itself within 100 ms", KIND_ADAPTER)
 
     def _on_garbled(self, exc: Exception) -> None:
-        if self._bell_armed:
+        if not self._bell_armed:                       # during open: the open's own error follows; say why
+            log.warning("CAN adapter %s sent a line that is not slcan (%s), dropped", self.spec.where, exc)
+        else:
             self._fault("adapter_garbled",
                         f"CAN adapter {self.spec.where} sent a line that is not slcan ({exc}): the USB link or "
                         f"the adapter is disturbed; check the cable, keep it away from the stimulation leads",
