@@ -5,8 +5,13 @@ The same signal chain as the paper's pipeline (alfs.analysis.pipeline, section 2
 low-passed at 7 Hz with zero phase, pushes by the hysteresis detector (onset above 1 N·m), cycles from onset to
 onset, the first ``drop_cycles`` dropped and ``keep_cycles`` kept, every curve time-normalised over the cycle
 and over the push; EMG (when recorded) enveloped with the paper's chain and normalised by the recorded MVC
-levels, else by each muscle's peak of the mean cycle. Without joint angles the model step of the full
-pipeline is not run. Labelled events (Kinetics Toolkit's push / recovery) are matched to the detected pushes.
+levels, else by each muscle's peak of the mean cycle. Labelled events (Kinetics Toolkit's push / recovery) are
+matched to the detected pushes.
+
+The model step (``estimator``, what `alfs analyze` runs unless ``--no-model``): on the project's own recordings
+the paper's model/controller on the mean cycle's forces with the joint angles of the session's reference cycle
+(the recording has no joint kinematics; alfs.analysis.session_model), and the EMA-MMA correlations. Kinetics
+Toolkit and SmartWheel files have neither joint angles nor a session's reference cycle: no model step.
 """
 from __future__ import annotations
 
@@ -61,6 +66,8 @@ class KineticsResult:
     emg_normalisation: str = ""
     peak_moment_nm: np.ndarray = field(default_factory=lambda: np.empty(0))
     event_match: dict | None = None
+    model: object = None            # alfs.analysis.session_model.SessionModel
+    model_note: str = "not run"
 
     def summary(self) -> dict:
         rec, cfg = self.recording, self.config
@@ -91,7 +98,11 @@ class KineticsResult:
             "emg": None if self.emg_cycle is None else {"channels": list(rec.emg.names),
                                                         "normalisation": self.emg_normalisation},
             "labelled_events": self.event_match,
+            "model_step": self.model_note, "estimate": None, "correlations": {},
         }
+        if self.model is not None:
+            from alfs.analysis.session_model import model_summary
+            out.update(model_summary(self.model))
         return out
 
 
@@ -130,8 +141,10 @@ def _match(events, pushes):
             "detected_without_label": int(extra), "match_window_s": EVENT_MATCH_S}
 
 
-def analyze_kinetics(rec: KineticsRecording, config: KineticsConfig = KineticsConfig()) -> KineticsResult:
-    """Pushes, cycles and the curves over them.
+def analyze_kinetics(rec: KineticsRecording, config: KineticsConfig = KineticsConfig(),
+                     estimator=None) -> KineticsResult:
+    """Pushes, cycles and the curves over them; with ``estimator`` ('auto' or a callable with the signature of
+    ``estimate_cycle_activations``) and a session recording, the model step and the EMA-MMA correlations.
 
     Raises
     ------
@@ -152,6 +165,7 @@ def analyze_kinetics(rec: KineticsRecording, config: KineticsConfig = KineticsCo
     result.event_match = _match(rec.events, pushes)
     if not cycles_all:
         result.selection = "no complete cycle (a single push)"
+        result.model_note = "not run: no complete cycle"
         return result
     try:
         cycles = select_cycles(cycles_all, config.drop_cycles, config.keep_cycles, rec.source)
@@ -191,7 +205,26 @@ def analyze_kinetics(rec: KineticsRecording, config: KineticsConfig = KineticsCo
             result.emg_cycle = CycleCurves(curves.pct, curves.curves / level)
         else:
             log.warning("%s: the EMG does not cover the selected cycles; EMG curves left out", rec.source)
+    _model_step(result, estimator)
     return result
+
+
+def _model_step(result: KineticsResult, estimator) -> None:
+    """Run the model step when asked and possible; say why not otherwise (``model_note``)."""
+    rec = result.recording
+    if estimator is None:
+        result.model_note = "not run (no estimator: --no-model)"
+    elif rec.kind != "alfs" or result.forces_cycle is None:
+        result.model_note = ("not run: no joint angles and no session reference cycle (pushrim kinetics of another "
+                             "system)")
+    elif not rec.meta.get("session_settings"):
+        result.model_note = ("not run: no joint angles and no session settings (a recording of `alfs stream "
+                             "--record`: no reference cycle ran)")
+    else:
+        from alfs.analysis.session_model import ANGLES_NOTE, run_session_model
+        names = rec.emg.names if rec.emg is not None else ()
+        result.model = run_session_model(result.forces_cycle, result.emg_cycle, names, rec, estimator)
+        result.model_note = f"run on the mean cycle's measured forces and the {ANGLES_NOTE}"
 
 
 def curves_table(result: KineticsResult):
@@ -214,6 +247,10 @@ def curves_table(result: KineticsResult):
     if result.emg_cycle is not None:
         for j, name in enumerate(result.recording.emg.names):
             add(f"emg_{name}", result.emg_cycle, j)
+    if result.model is not None:
+        for j, name in enumerate(result.model.muscles):
+            cols.append(f"ema_{name}")
+            data.append(result.model.ema[:, j])
     return cols, np.column_stack(data)
 
 
@@ -238,5 +275,10 @@ def write_kinetics_report(result: KineticsResult, out_dir) -> tuple[dict, list[s
     if s["emg"]:
         lines.append(f"EMG {', '.join(s['emg']['channels'])} over the cycle, normalised by "
                      f"{s['emg']['normalisation']}")
+    if result.model is not None:
+        from alfs.analysis.session_model import model_lines
+        lines.extend(model_lines(result.model))
+    elif result.recording.kind == "alfs":
+        lines.append(f"model step {result.model_note}")
     lines.append(f"written to {out}")
     return s, lines

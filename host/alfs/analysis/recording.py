@@ -396,7 +396,9 @@ def load_session_recording(path, rim_radius_m: float | None = None) -> KineticsR
         events = tuple((float(e.t_host_s), f"{e.kind}:{e.code}") for e in rec.log_events()
                        if e.kind in ("fault", "operator"))
         meta = {"software_version": rec.software_version, "closed_cleanly": rec.closed_cleanly,
-                "firmware_identity": rec.firmware_identity, "start_host_s": rec.start_host_s}
+                "firmware_identity": rec.firmware_identity, "start_host_s": rec.start_host_s,
+                "session_settings": _json_attr(rec.attrs.get("session_settings", "")),
+                "reference_cycle": str(rec.attrs.get("reference_cycle", ""))}
     if radius is None:
         raise ConfigError(f"{p}: no pushrim radius (give --rim-radius-m, in metres; the moment about the axle "
                           f"is the tangential force times it)")
@@ -405,6 +407,15 @@ def load_session_recording(path, rim_radius_m: float | None = None) -> KineticsR
     forces = Stream(what, FORCE_CHANNELS, xu, ALFS_FORCE_RATE_HZ, float(grid[0]))
     moment = Stream(what, ("moment_nm",), xu[:, :1] * float(radius), ALFS_FORCE_RATE_HZ, float(grid[0]))
     return KineticsRecording(str(p), moment, forces, float(radius), events, emg, mvc, kind="alfs", meta=meta)
+
+
+def _json_attr(text: str):
+    """A JSON attribute as a dict ({} when absent or not JSON)."""
+    try:
+        d = json.loads(text) if text else {}
+    except ValueError:
+        return {}
+    return d if isinstance(d, dict) else {}
 
 
 def _radius_from_session_file(text: str):
@@ -460,17 +471,44 @@ def _emg_of(rec, p):
         return None, None
     names = tuple(rec.layout.emg_channels)
     emg = Stream(f"{p}: emg/samples", names, e.samples_v.astype(float), float(fs), float(t[0]))
-    mvc = None
-    try:
-        import tomllib
+    return emg, _session_mvc_v(rec, names) or _profile_mvc_v(rec.profile_text)
 
-        prof = tomllib.loads(rec.profile_text) if rec.profile_text else {}
-        levels = prof.get("emg", {}).get("mvc_v") if isinstance(prof.get("emg"), dict) else None
-        if isinstance(levels, dict):
-            mvc = {str(k): float(v) for k, v in levels.items()}
-    except Exception:  # noqa: BLE001 - the profile's MVC levels are optional here
-        mvc = None
-    return emg, mvc
+
+def _session_mvc_v(rec, names) -> dict | None:
+    """The MVC levels the session normalised with at its end (session/mvc_levels: an MVC step at session
+    start), volts by muscle; None when the session ran no MVC step."""
+    t = rec.table("session/mvc_levels")
+    if not len(t):
+        return None
+    last = np.asarray(t.column("mvc_v"))[-1]
+    return {n: float(v) for n, v in zip(names, last) if np.isfinite(v) and v > 0}
+
+
+def _profile_mvc_v(text: str) -> dict | None:
+    """The recorded profile's MVC levels, volts by muscle. The session stores its profile as JSON with
+    ``emg.channel[].mvc`` in ``emg.units``; a TOML profile with ``[emg.mvc_v]`` (volts) is read too."""
+    if not text:
+        return None
+    try:
+        prof = json.loads(text)
+    except ValueError:
+        try:
+            import tomllib
+
+            prof = tomllib.loads(text)
+        except Exception:  # noqa: BLE001 - the profile's MVC levels are optional here
+            return None
+    emg = prof.get("emg") if isinstance(prof, dict) else None
+    if not isinstance(emg, dict):
+        return None
+    if isinstance(emg.get("mvc_v"), dict):
+        return {str(k): float(v) for k, v in emg["mvc_v"].items()}
+    from alfs.emg.units import VOLT_UNITS        # the recorded samples are volts
+
+    scale = VOLT_UNITS.get(str(emg.get("units", "")).strip().lower())
+    levels = {str(c.get("muscle")): float(c["mvc"]) * scale for c in emg.get("channel") or []
+              if isinstance(c, dict) and isinstance(c.get("mvc"), (int, float))} if scale else {}
+    return levels or None
 
 
 def load_any(path, rim_radius_m: float | None = None, emg_reference=None, channel_map: dict | None = None):

@@ -1,4 +1,5 @@
-"""`alfs analyze`: the paper's offline analysis of a recording (CSV directory or C3D)."""
+"""`alfs analyze`: the paper's offline analysis of a recording (CSV directory or C3D; a session recording .h5 with
+the session's reference-cycle joint angles in the model step; pushes and cycles of other pushrim kinetics)."""
 from __future__ import annotations
 
 import json
@@ -18,8 +19,10 @@ def register(subparsers):
         "analyze",
         help="offline analysis of a recording: processed signals, cycles, model estimate, correlations",
         description="Run the paper's offline pipeline (sections 2.5-2.8) on a recording: a directory "
-                    "with recording.json (see docs/signals.md) or a .c3d file. Writes summary.json, "
-                    "curves.csv and figures like the paper's Figs. 7, 8 and 11.",
+                    "with recording.json (see docs/signals.md) or a .c3d file; or a session recording (.h5), "
+                    "whose model step runs on the joint angles of the session's reference cycle (the recording "
+                    "has no joint kinematics). Writes summary.json, curves.csv and figures like the paper's "
+                    "Figs. 7, 8 and 11 (a .h5: summary.json and curves.csv).",
     )
     p.add_argument("recording", nargs="?", help="recording directory, its recording.json, or a .c3d file; or pushrim "
                                                 "kinetics: a session recording (.h5), a Kinetics Toolkit .ktk.zip, a "
@@ -96,11 +99,12 @@ def run(args) -> int:
         reference = read_stream(args.emg_reference, args.emg_reference_rate_hz, "EMG reference")
     from alfs.analysis.recording import KineticsRecording, load_any  # dispatch by file type
     rec = load_any(args.recording, rim_radius_m=args.rim_radius_m, emg_reference=reference, channel_map=channel_map)
-    if isinstance(rec, KineticsRecording):  # no joint angles: the push and cycle analysis (alfs.analysis.kinetics)
-        from alfs.analysis.kinetics import KineticsConfig, analyze_kinetics, write_kinetics_report
+    if isinstance(rec, KineticsRecording):  # no joint angles: alfs.analysis.kinetics (model step on a session's
+        from alfs.analysis.kinetics import KineticsConfig, analyze_kinetics, write_kinetics_report  # reference angles)
         src = Path(args.recording)
         out = Path(args.out) if args.out else src.with_name(src.name.split(".")[0] + "-analysis")
-        result = analyze_kinetics(rec, KineticsConfig(drop_cycles=args.drop_cycles, keep_cycles=args.keep_cycles or None))
+        cfg = KineticsConfig(drop_cycles=args.drop_cycles, keep_cycles=args.keep_cycles or None)
+        result = analyze_kinetics(rec, cfg, estimator=None if args.no_model else "auto")
         print("\n".join(write_kinetics_report(result, out)[1]))
         return 0
     config = AnalysisConfig(drop_cycles=args.drop_cycles, keep_cycles=args.keep_cycles or None,

@@ -226,12 +226,26 @@ def _peak_abs(x) -> float:
     return float(np.nanmax(x)) if len(x) and np.isfinite(x).any() else math.nan
 
 
+def _counts_to_force_n(record, retares, frame_index, counts_t, counts_r):
+    """Forces (tangential, radial) N of joined counts: the record's offset until the first re-tare of the
+    session, then each re-tare's offset from its frame (`frame_index` of the tangential sample) on."""
+    ft, fr = (np.asarray(x, float) for x in record.counts_to_force_n(counts_t, counts_r))
+    if not len(retares):
+        return ft, fr
+    for start, offset in zip(retares.column("frame_index"), np.asarray(retares.column("offset_counts"))):
+        sel = frame_index >= int(start)
+        if sel.any():
+            ft[sel], fr[sel] = record.with_offset(offset).counts_to_force_n(counts_t[sel], counts_r[sel])
+    return ft, fr
+
+
 def _offline_forces(r, attrs, settings, ticks) -> dict:
     """The paper's offline force processing on the recorded raw frames: counts -> N with the session's
-    (re-tared) calibration record, the radial chip held at the tangential chip's samples as the session
-    does, zero-phase 7 Hz low-pass (section 2.5), moment = tangential x rim radius, pushes by the 1 N m
-    threshold with hysteresis (alfs.signals.detect_pushes). Returns {} when the recording has no
-    calibration (acquisition of raw counts only)."""
+    (re-tared at start) calibration record and, from its frame on, the offset of each re-tare during the
+    session (``session/retares``, as the session and `alfs replay` apply it), the radial chip held at the
+    tangential chip's samples as the session does, zero-phase 7 Hz low-pass (section 2.5), moment =
+    tangential x rim radius, pushes by the 1 N m threshold with hysteresis (alfs.signals.detect_pushes).
+    Returns {} when the recording has no calibration (acquisition of raw counts only)."""
     from alfs.calibration.record import CalibrationRecord
     from alfs.errors import ConfigError
     from alfs.signals import detect_pushes
@@ -247,7 +261,8 @@ def _offline_forces(r, attrs, settings, ticks) -> dict:
     chip, val, flags = s.column("chip"), s.column("value"), s.column("flags")
     th = s.column("t_host_s")
     order = np.argsort(s.column("frame_index"), kind="stable")
-    t0, ct, cr = [], [], []
+    fi = s.column("frame_index")
+    t0, ct, cr, idx_f = [], [], [], []
     last_r = None
     for k in order:
         if int(flags[k]) & 0x05:          # TIMEOUT marker or SETTLING: not a usable value
@@ -258,10 +273,12 @@ def _offline_forces(r, attrs, settings, ticks) -> dict:
             t0.append(float(th[k]))
             ct.append(int(val[k]))
             cr.append(last_r)
+            idx_f.append(int(fi[k]))
     if len(t0) < 50:
         return {}
     t0 = np.asarray(t0)
-    ft, fr = rec.counts_to_force_n(np.asarray(ct, float), np.asarray(cr, float))
+    ft, fr = _counts_to_force_n(rec, r.table("session/retares"), np.asarray(idx_f), np.asarray(ct, float),
+                                np.asarray(cr, float))
     fs = (len(t0) - 1) / (t0[-1] - t0[0])
     cut = float((settings.get("force") or {}).get("cutoff_hz", 7.0))
     rim = float((settings.get("sensor") or {}).get("rim_radius_m", 0.27))
