@@ -106,9 +106,11 @@ def aggregate(files) -> list[dict]:
             "detection": first.get("detection", ""), "codes": codes, "sources": sources,
             "p50": float(np.median(ttz)) if ttz else None, "max": float(np.max(ttz)) if ttz else None,
             "n_zero": len(ttz), "limit": first.get("limit_ms"), "limit_class": first.get("limit_class"),
+            "deviation": _deviation(key[0], key[1]),
             "over": sum(1 for x in ([r.get("unrecorded_ms") for r in rs if r.get("unrecorded_ms") is not None]
                                     if first.get("limit_class") == "recorder" else ttz)
-                        if first.get("limit_ms") is not None and x > first["limit_ms"]),
+                        if first.get("limit_ms") is not None
+                        and x > (_deviation(key[0], key[1]) or (first["limit_ms"],))[0]),
             "never_zero": sum(1 for r in rs if r.get("onset_s") is not None and r.get("time_to_zero_ms") is None),
             "not_run": sum(1 for r in rs if r.get("errors")),
             "message": msg, "lost": _lost_summary([lost_text(r) for r in rs]),
@@ -116,6 +118,16 @@ def aggregate(files) -> list[dict]:
             "recovered": [r.get("state_before_rearm") for r in rs if r.get("recovery_checked")],
         })
     return rows
+
+
+def _deviation(name: str, stimulator: str):
+    """The scenario's documented deviation bound (hil_tests/fault_campaign/scenarios.py DEVIATION), or None."""
+    sys.path.insert(0, str(REPO / "hil_tests" / "fault_campaign"))
+    try:
+        import scenarios
+    finally:
+        sys.path.pop(0)
+    return scenarios.deviation(name, stimulator)
 
 
 def table(rows) -> str:
@@ -142,6 +154,8 @@ def table(rows) -> str:
         if len(msg) > 220:
             msg = msg[:217] + "..."
         lim = "—" if r["limit"] is None else f"{r['limit']:.0f} ({r['limit_class']})"
+        if r["deviation"]:
+            lim += f"; documented deviation (L19): {r['deviation'][0]:.0f}"
         if r["limit_class"] == "recorder":
             lim = f"{r['limit']:.0f} on the unrecorded stimulation (recorder)"
 

@@ -522,7 +522,11 @@ def _commands_against_device(rig, r, events) -> dict:
     cur = np.array(acks.column("acknowledged_ma"), float)
     okc = acks.column("ok")
     cmds = r.table("stim/commands")
-    if len(acks) and len(cmds):                     # a failed write's values: those of its command
+    written = acks.column("written_ma") if "written_ma" in acks.columns else None
+    if len(acks) and written is not None:           # a failed write's values: what the driver was asked to write
+        for k in np.flatnonzero(~np.asarray(okc, bool)):
+            cur[k] = np.asarray(written[k], float)
+    elif len(acks) and len(cmds):                   # (older files) those of the write's command
         ct = cmds.column("t_host_s")
         gov = np.array(cmds.column("governed_ma"), float)
         for k in np.flatnonzero(~np.asarray(okc, bool)):

@@ -332,3 +332,23 @@ def terminal_plan(stimulator: str, full: bool | None = None) -> list:
 
 
 ALL = HOST + EMG + SENSOR + STIM_RS2 + STIM_CAN + [SENSOR_RESET, STOP_KEY] + TERMINAL
+
+
+#: Documented deviations from the 100 ms budget (docs/safety.md L19): their own bound (ms) is asserted instead,
+#: with every other assertion of the scenario; the reason names what sets the bound.
+DEVIATION = {
+    ("emg_stream_stops", None): (400.0, "[emg] stale_ms 250 ms must exceed the longest normal gap between EMG "
+                                        "chunks: zero <= stale_ms + one amplifier block (<= 100 ms) + one 10 ms "
+                                        "check + 40 ms for the write on a loaded machine"),
+    ("emg_channel_flat", None): (700.0, "a channel is called flat after flat_window_s 0.5 s + one 100 ms batch, "
+                                        "+ 100 ms for the check and the write on a loaded machine"),
+    ("emg_impostor", None): (1000.0, "liblsl's discovery of a new outlet (hil_tests/lsl_loopback.cfg: a resolve "
+                                     "wave every 100 ms waiting 50 ms; 0.03-0.5 s measured from another process, "
+                                     "up to 0.66 s in the campaign on a loaded machine) + the 50 ms watch + the "
+                                     "write; its samples are never used"),
+}
+
+
+def deviation(name: str, stimulator: str):
+    """(bound_ms, reason) of a documented deviation from its class's limit, or None."""
+    return DEVIATION.get((name, stimulator)) or DEVIATION.get((name, None))

@@ -202,7 +202,7 @@ class LslEmgSource:
 
     def __init__(self, spec: EmgStreamSpec, *, resolve_timeout_s: float = 5.0, ambiguity_wait_s: float = 0.5,
                  channel_names=None, health: dict | None = None, max_queue_chunks: int = 2000,
-                 clock=time.monotonic, time_correction_interval_s: float = 1.0, watch_interval_s: float = 1.0,
+                 clock=time.monotonic, time_correction_interval_s: float = 1.0, watch_interval_s: float = 0.05,
                  dejitter_halftime_s: float = 90.0):
         self.spec = spec
         self.resolve_timeout_s = float(resolve_timeout_s)

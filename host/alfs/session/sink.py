@@ -56,6 +56,8 @@ def session_layout(emg_names, stim_channels, muscles) -> RecordingLayout:
             _c("write_end_s", "f8", "s", "host time the driver returned (the device's ack, or the error)"),
             _c("command_t_host_s", "f8", "s", "host time of the command these setpoints came from (NaN unknown)"),
             _c("error", "text", "text", "the driver's error ('' = acknowledged)"),
+            _c("written_ma", "f8", "mA", "current per channel the driver was asked to write, also when the write "
+                                         "failed part-way (the device may have received some of it)", "stim"),
         )
     tables = {"session/retares": (
         _c("frame_index", "i8", "index", "sensor frame (frame_index of sensor/samples) from which this offset "
@@ -186,7 +188,7 @@ class SessionSink:
             acknowledged_ma=[s.current_ma if w.ack is not None else math.nan for s in sp],
             pulse_width_us=[s.pulse_width_us if w.ack is not None else math.nan for s in sp], ok=w.ack is not None,
             latency_s=t_ack - command_t_s, write_start_s=w.t_start_s, write_end_s=w.t_end_s,
-            command_t_host_s=command_t_s, error=w.error)
+            command_t_host_s=command_t_s, error=w.error, written_ma=[s.current_ma for s in w.setpoints])
         self.acks += 1
 
     def event(self, kind: str, code: str, message: str, source: str, t_s: float) -> None:
