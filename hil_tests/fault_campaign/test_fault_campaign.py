@@ -65,12 +65,12 @@ def _cases():
 
 def test_fast_subset_runs_every_fault_and_each_stimulator():
     """The default suite's subset: every scenario of the campaign at least once, each stimulator at least once,
-    and the shared sessions still end with the stop key (counted by hand from scenarios.py: 30 scenarios, 17
+    and the shared sessions still end with the stop key (counted by hand from scenarios.py: 31 scenarios, 17
     of them for both stimulators)."""
     fast = [(sc.name, stim) for stim in ("rehastim2", "canopen")
             for sc in S.shared_plan(stim, full=False) + S.terminal_plan(stim, full=False)]
     assert {name for name, _ in fast} == {sc.name for sc in S.ALL}
-    assert len(S.ALL) == 30 and sum(len(sc.stimulators) == 2 for sc in S.ALL) == 17
+    assert len(S.ALL) == 31 and sum(len(sc.stimulators) == 2 for sc in S.ALL) == 17
     assert {stim for _, stim in fast} == {"rehastim2", "canopen"}
     for stim in ("rehastim2", "canopen"):
         assert S.shared_plan(stim, full=False)[-1].name == "host_stop_key"
