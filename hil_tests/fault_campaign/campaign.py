@@ -159,8 +159,12 @@ class Ctx:
         while time.monotonic() < end:
             now = time.monotonic()
             if out.flowing() and now - out.burst_start() >= 0.02 and \
-                    self.rig.stimulated_ahead_in_past_cycles(now - 0.01, ahead_s=ahead_s + 0.01):
-                return True
+                    self.rig.stimulated_ahead_in_past_cycles(now - 0.01, ahead_s=ahead_s + 0.02):
+                # the device writes its log a few ms after the fact (more on a loaded machine): look again
+                # 5 ms later, so that a zero it had already applied at `now` is in the log
+                time.sleep(0.005)
+                if out.level_at(now) > 0 and out.flowing():
+                    return True
             time.sleep(0.002)
         return False
 
@@ -316,8 +320,8 @@ def _run_one(sc: Scenario, res: ScenarioResult, ctx: Ctx) -> bool:
                           f"{host.state().get('state')!r}, device {rig.output.last()})")
         return False
     for attempt in range(3):
-        if not getattr(sc.inject, "times_itself", False):
-            ctx.flowing_moment()
+        if not getattr(sc.inject, "times_itself", False) and not ctx.flowing_moment():
+            res.notes.append("no moment of flowing current found within 4 s: injected anyway")
         onset = float(sc.inject(ctx))
         res.onset_s = onset
         time.sleep(0.02)
