@@ -6,8 +6,11 @@ One implementation for ``alfs stream --record`` (:class:`alfs.recording.stream.R
 
 - ``link/events``: ``lost`` when the link notices an outage (its start time and reason), ``back`` when data
   flow again; the owner adds ``open``, ``ended``, ``gave_up``, ``version_error`` itself.
-- ``link/outages``: one row per outage, written when it ends (so a kill -9 during a session keeps every outage
-  that ended more than a flush interval before it), and at ``close`` the one still going on (end NaN).
+- ``link/outages``: one row per outage, written once it has ended and every chip's loss is known (the link
+  fills a chip's ``samples_lost`` when that chip's first frame after the outage arrives, a period after the
+  data resumed), or ``complete_after_s`` after its end; so a kill -9 during a session keeps every outage that
+  ended more than about a second before it. At ``close``: the ones still pending, and the one still going on
+  (end NaN).
 - ``link/counters``: the link's and the decoder's counters every ``counters_interval_s``.
 
 Polling only reads the link's statistics (a list length, a few integers) and queues rows on the recorder: it
@@ -33,12 +36,14 @@ class LinkEventTap:
         Period of the ``link/counters`` snapshots.
     """
 
-    def __init__(self, link, recorder, counters_interval_s: float = 1.0):
+    def __init__(self, link, recorder, counters_interval_s: float = 1.0, complete_after_s: float = 1.0):
         self.link = link
         self.recorder = recorder
         self.counters_interval_s = float(counters_interval_s)
+        self.complete_after_s = float(complete_after_s)
         self._seen_outages = 0
         self._open_outage = None
+        self._ended = []                  # outages over whose every chip's loss is not known yet
         self._next_counters = 0.0
 
     def poll(self, now: float, force: bool = False) -> None:
@@ -57,6 +62,7 @@ class LinkEventTap:
         o = self._open_outage
         if o is not None and o.end_host_s is not None:
             self._outage_ended(o)
+        self._write_ended(now)
         if force or now >= self._next_counters:
             self._next_counters = now + self.counters_interval_s
             counters = self._counters(stats)
@@ -66,15 +72,31 @@ class LinkEventTap:
     def close(self, now: float) -> None:
         """The last poll: counters, and the outage still going on (its end NaN)."""
         self.poll(now, force=True)
+        self._write_ended(now, all_of_them=True)
         if self._open_outage is not None:
             self.recorder.outage(self._open_outage)
             self._open_outage = None
 
     def _outage_ended(self, o) -> None:
+        if o.end_host_s is None:                       # (a link never starts one before the last ended)
+            self.recorder.outage(o)
+            self._open_outage = None
+            return
         self.recorder.link_event("back", f"data again after {o.end_host_s - o.start_host_s:.2f} s "
                                          f"({o.reopen_attempts} reopen attempts)", o.end_host_s)
-        self.recorder.outage(o)
+        self._ended.append(o)
         self._open_outage = None
+
+    def _write_ended(self, now: float, all_of_them: bool = False) -> None:
+        """The ended outages whose losses are all known (or that ended ``complete_after_s`` ago) as rows."""
+        keep = []
+        for o in self._ended:
+            known = all(v is not None for v in o.samples_lost)
+            if known or all_of_them or now - o.end_host_s >= self.complete_after_s:
+                self.recorder.outage(o)
+            else:
+                keep.append(o)
+        self._ended = keep
 
     def _counters(self, stats) -> dict:
         counters = {}
