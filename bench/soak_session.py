@@ -157,7 +157,7 @@ def report(rig, host, out, mem, drops, t0, args, unplanned):
         # device receipt: each ok write's tick -> the device's rx of it (the write window holds it)
         from campaign import LATE_DELIVERY_S, _device_updates
         dev = _device_updates(rig)
-        dev_t = np.array([t for t, _ in dev])
+        dev_t = np.array([u[0] for u in dev])           # (t, currents, channels present)
         lat_dev = []
         for k, ws, we, ok in zip(acks.column("tick_index").tolist(), acks.column("write_start_s").tolist(),
                                  acks.column("write_end_s").tolist(), acks.column("ok").tolist()):
