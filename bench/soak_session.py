@@ -73,6 +73,8 @@ def main(argv=None):
     from rig import Rig
 
     out = Path(args.out).resolve()
+    if (out / "session.h5").exists():        # the session never overwrites a recording: it would refuse to start
+        sys.exit(f"soak: {out / 'session.h5'} exists (an earlier soak's recording): move it away or give --out DIR")
     out.mkdir(parents=True, exist_ok=True)
     rig = Rig(args.stimulator, out, duration_s=args.duration_s + 30.0).start()
     host = HostProcess(rig, out / "session.h5", out).start()
