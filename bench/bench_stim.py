@@ -513,16 +513,26 @@ def bench_signal(n: int) -> FaultResult:
                     res.skipped += 1
                     continue
                 outputs.poll()
-                t_inj = time.monotonic()
-                host.send_signal(signal.SIGTERM)
-                dt = outputs.zero_for_good(t_inj, lambda: host.poll() is not None, 3.0)
-                res.add(dt, f"exit code {host.wait(5)}")
+                sigterm_to_zero(host, outputs, res)
             finally:
-                if host.poll() is None:
-                    host.kill()
-                    host.wait()
-                host.stdout.close()
+                reap(host)
     return res
+
+
+def sigterm_to_zero(host, outputs, res) -> None:
+    """SIGTERM to a stimulating host process; the time to zero for good at the device goes into ``res``."""
+    t_inj = time.monotonic()
+    host.send_signal(signal.SIGTERM)
+    dt = outputs.zero_for_good(t_inj, lambda: host.poll() is not None, 3.0)
+    res.add(dt, f"exit code {host.wait(5)}")
+
+
+def reap(host) -> None:
+    """A host process still running is killed; its pipe closed."""
+    if host.poll() is None:
+        host.kill()
+        host.wait()
+    host.stdout.close()
 
 
 def main(argv=None) -> int:

@@ -24,7 +24,6 @@ Prints figures; it does not pass or fail. Run: .venv/bin/python bench/bench_stim
 import argparse
 import logging
 import os
-import signal
 import subprocess
 import sys
 import tempfile
@@ -37,7 +36,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_stim import (DEVICE_MARGIN_MS, HOST_LIMIT_MS, ControlLoop, FaultResult, FAULT_HEADER,  # noqa: E402
                         Outputs, ensure_stimulating, fault_acts, fault_names, fault_profile, host_side_kinds,
-                        quiet_thread_exceptions, run_kind)
+                        quiet_thread_exceptions, reap, run_kind, sigterm_to_zero)
 
 from alfs.sim.canopen_node import KNOBS as NODE_KNOBS, LogFollower, NodeProcess, SimulatedCanopenNode
 from alfs.errors import StimulatorError
@@ -347,15 +346,9 @@ def host_signal(n):
                 if host.stdout.readline().strip() != "armed" or not outputs.on_after(t_start):
                     res.skipped += 1
                     continue
-                t_inj = time.monotonic()
-                host.send_signal(signal.SIGTERM)
-                dt = outputs.zero_for_good(t_inj, lambda: host.poll() is not None, 3.0)
-                res.add(dt, f"exit code {host.wait(5)}")
+                sigterm_to_zero(host, outputs, res)
             finally:
-                if host.poll() is None:
-                    host.kill()
-                    host.wait()
-                host.stdout.close()
+                reap(host)
     return res
 
 

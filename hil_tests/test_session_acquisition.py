@@ -16,19 +16,29 @@ from alfs.sim.sensor import REPO_ROOT, SimulatedSensor
 from alfs.stim.profile import load_profile
 
 
-def test_acquisition_only_records_and_cannot_arm(tmp_path, product_elf):
+def _acquisition_settings(tmp_path):
+    """Settings without EMG or stimulator, the control tables, and 20 steady pushes written as the board's
+    force profile (tmp_path/p.csv)."""
     s = SessionSettings().changed({("emg", "enabled"): False, ("control", "fusion"): "full",
                                    ("tables", "cache_dir"): str(tmp_path / "tables"), ("force", "stale_ms"): 300.0})
     control = load_control(s)
-    sched = CycleSchedule.steady(control.period_s, 20, rest_s=2.0)
-    sched.write_profile(tmp_path / "p.csv", control.cycle)
+    CycleSchedule.steady(control.period_s, 20, rest_s=2.0).write_profile(tmp_path / "p.csv", control.cycle)
+    return s, control
+
+
+def _session(s, control, link, path):
+    return LiveSession(s, load_profile(REPO_ROOT / "profiles" / "sim_participant.toml"),
+                       CalibrationRecord.load(REPO_ROOT / "calibration" / "records" / "sim-default_example.json"),
+                       control, link, path, out=lambda m: None)
+
+
+def test_acquisition_only_records_and_cannot_arm(tmp_path, product_elf):
+    s, control = _acquisition_settings(tmp_path)
     with SimulatedSensor(hold=True, profile_csv=tmp_path / "p.csv") as sim:
         link = SensorLink(sim.port)
         link.open()
         sim.release()
-        sess = LiveSession(s, load_profile(REPO_ROOT / "profiles" / "sim_participant.toml"),
-                           CalibrationRecord.load(REPO_ROOT / "calibration" / "records" / "sim-default_example.json"),
-                           control, link, tmp_path / "acq.h5", out=lambda m: None)
+        sess = _session(s, control, link, tmp_path / "acq.h5")
         sess.start()
         assert sess.state == "acquisition" and sess.governor is None
         with pytest.raises(ConfigError, match="no stimulator"):
@@ -49,20 +59,14 @@ def test_a_link_drop_during_a_session_is_in_its_recording(tmp_path, product_elf)
     open, lost (with the reason), back; link/outages one row per outage, written when it ends, with the
     samples the link says it lost; link/counters. Before, the session wrote no link/events and its outages only
     at close (a kill -9 lost them all)."""
-    s = SessionSettings().changed({("emg", "enabled"): False, ("control", "fusion"): "full",
-                                   ("tables", "cache_dir"): str(tmp_path / "tables"), ("force", "stale_ms"): 300.0})
-    control = load_control(s)
-    sched = CycleSchedule.steady(control.period_s, 20, rest_s=2.0)
-    sched.write_profile(tmp_path / "p.csv", control.cycle)
+    s, control = _acquisition_settings(tmp_path)
     port_link = tmp_path / "rfcomm0"
     with SimulatedSensor(elf=product_elf, realtime=True, hold=True, profile_csv=tmp_path / "p.csv",
                          port_link=port_link) as sim:
         link = SensorLink(str(port_link), backoff_initial_s=0.05, backoff_max_s=0.2)
         link.open()
         sim.release()
-        sess = LiveSession(s, load_profile(REPO_ROOT / "profiles" / "sim_participant.toml"),
-                           CalibrationRecord.load(REPO_ROOT / "calibration" / "records" / "sim-default_example.json"),
-                           control, link, tmp_path / "acq.h5", out=lambda m: None)
+        sess = _session(s, control, link, tmp_path / "acq.h5")
         sess.start()
         time.sleep(1.5)
         sim.set_link(False)

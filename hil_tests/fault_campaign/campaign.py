@@ -525,20 +525,10 @@ def _commands_against_device(rig, r, events) -> dict:
     ws, we = acks.column("write_start_s"), acks.column("write_end_s")
     cur = np.array(acks.column("acknowledged_ma"), float)
     okc = acks.column("ok")
-    cmds = r.table("stim/commands")
-    written = acks.column("written_ma") if "written_ma" in acks.columns else None
-    if len(acks) and written is not None:           # a failed write's values: what the driver was asked to write
+    if len(acks):                                   # a failed write's values: what the driver was asked to write
+        written = acks.column("written_ma")
         for k in np.flatnonzero(~np.asarray(okc, bool)):
             cur[k] = np.asarray(written[k], float)
-    elif len(acks) and len(cmds):                   # (older files) those of the write's command
-        ct = cmds.column("t_host_s")
-        gov = np.array(cmds.column("governed_ma"), float)
-        for k in np.flatnonzero(~np.asarray(okc, bool)):
-            t_cmd = acks.column("command_t_host_s")[k]
-            if np.isfinite(t_cmd):
-                j = int(np.argmin(np.abs(ct - t_cmd)))
-                if abs(ct[j] - t_cmd) < 1e-6:
-                    cur[k] = gov[j]
     dev = _device_updates(rig)
     zero_events = sorted(e["t_host_s"] for e in events if e["kind"] == "fault" or e["code"] in
                          ("disarm", "pause", "stop", "ending", "operator_stop"))

@@ -1,13 +1,15 @@
 """A fresh clone with nothing beside it passes its own tests (issue 8): no tracked file reads outside the
-repository. The project was developed beside a folder of shared notes and data (`../shared`) and a tool
-library; every file the tests read was copied in with its licence (host/tests/data/). This test keeps a path
+repository. The project was developed beside a folder of shared notes and data and a tool library (both
+one level up); every file the tests read was copied in with its licence (host/tests/data/). This test keeps a path
 into those folders, or into the machine they were on, from coming back."""
 import re
 import subprocess
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-OUTSIDE = re.compile(rb"\.\./shared\b|\.\./\.library\b|/work/(main|shared|wt)\b")
+# the folders beside the checkout, spelt in pieces so that this file does not itself name them
+_UP = re.escape(b"..") + b"/"
+OUTSIDE = re.compile(_UP + b"shared\\b|" + _UP + re.escape(b".library") + b"\\b|/work/(main|shared|wt)\\b")
 
 
 def _tracked_files():
@@ -32,6 +34,7 @@ def test_no_tracked_file_points_outside_the_repository():
 
 
 def test_the_pattern_finds_what_it_guards_against():
-    for bad in (b"open('../shared/data/x.csv')", b"cp ../.library/tool", b"/work/shared/notes"):
+    up = b".." + b"/"
+    for bad in (b"open('" + up + b"shared/data/x.csv')", b"cp " + up + b".library/tool", b"/work/" + b"shared/notes"):
         assert OUTSIDE.search(bad)
     assert not OUTSIDE.search(b"the shared session's folder shared_session")

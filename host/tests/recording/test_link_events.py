@@ -27,11 +27,17 @@ def _tap():
     return link, rec, LinkEventTap(link, rec, complete_after_s=1.0)
 
 
-def test_the_row_waits_for_every_chips_loss():
-    link, rec, tap = _tap()
+def _lost_at_10s(link, tap):
+    """An outage from t = 10 s, seen by a poll at 10.1 s."""
     o = Outage(start_host_s=10.0, reason="read failed")
     link.stats.outages.append(o)
     tap.poll(10.1)
+    return o
+
+
+def test_the_row_waits_for_every_chips_loss():
+    link, rec, tap = _tap()
+    o = _lost_at_10s(link, tap)
     assert rec.events == [("lost", 10.0)] and rec.outages == []
     o.end_host_s, o.samples_lost = 10.9, [77, None]     # chip 0's first frame is back, chip 1's not yet
     tap.poll(10.91)
@@ -45,9 +51,7 @@ def test_the_row_waits_for_every_chips_loss():
 
 def test_a_chip_that_never_comes_back_does_not_hold_the_row_for_ever():
     link, rec, tap = _tap()
-    o = Outage(start_host_s=10.0, reason="read failed")
-    link.stats.outages.append(o)
-    tap.poll(10.1)
+    o = _lost_at_10s(link, tap)
     o.end_host_s, o.samples_lost = 10.9, [77, None]
     tap.poll(11.5)
     assert rec.outages == []
@@ -57,9 +61,7 @@ def test_a_chip_that_never_comes_back_does_not_hold_the_row_for_ever():
 
 def test_close_writes_the_pending_and_the_ongoing_ones():
     link, rec, tap = _tap()
-    a = Outage(start_host_s=10.0, reason="x")
-    link.stats.outages.append(a)
-    tap.poll(10.1)
+    a = _lost_at_10s(link, tap)
     a.end_host_s, a.samples_lost = 10.5, [3, None]
     tap.poll(10.6)
     b = Outage(start_host_s=11.0, reason="y")           # a second one, still going on at the end
